@@ -1,0 +1,1 @@
+"""Layout data (from LIBERO BDDL), object categories and the LIBERO-CF task registry."""

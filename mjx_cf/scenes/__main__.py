@@ -1,0 +1,77 @@
+"""``python -m mjx_cf.scenes``: inspect the LIBERO-CF task registry.
+
+Commands:
+    list [SUITE]   every suite (or one) with its tasks: instruction, faithful and biased
+                   conditions, layout, scene changes and max steps.
+    markdown       the task documentation (the contents of docs/TASKS.md).
+    check [SUITE]  run the scripted expert on every task (needs ``mjx_cf.expert``).
+
+An unknown suite prints one line with the closest names and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mjx_cf.scenes import registry
+
+
+def format_suite(suite: str) -> str:
+    """Human-readable listing of one suite (canonical name or alias)."""
+    tasks = registry.get_suite(suite)
+    name = registry.resolve_suite(suite)
+    lines = [f"{name}: {len(tasks)} tasks, max {tasks[0].max_steps} steps"]
+    for t in tasks:
+        lines.append(f"  [{t.index:2d}] {t.instruction}    ({t.layout}, max {t.max_steps} steps)")
+        lines.append(f"       faithful: {' & '.join(map(str, t.faithful)) or '-'}")
+        lines.append(f"       biased:   {' & '.join(map(str, t.biased)) or '-'}")
+        for x in t.removed_objects:
+            lines.append(f"       removed:  {x}")
+        for inst, cat, where in t.added_objects:
+            lines.append(f"       added:    {inst} ({cat}) at {where}")
+    return "\n".join(lines)
+
+
+def _list(suites: list[str]) -> int:
+    print("\n\n".join(format_suite(s) for s in suites))
+    return 0
+
+
+# ---- hook for the scripted-expert check ------------------------------------------------------
+# `check` runs `mjx_cf.expert.check_tasks(tasks) -> int` (exit code) when that package exists.
+def _check(suites: list[str]) -> int:
+    try:
+        from mjx_cf import expert
+    except ImportError:
+        print("check: not available yet")
+        return 1
+    check_tasks = getattr(expert, "check_tasks", None)
+    if check_tasks is None:
+        print("check: mjx_cf.expert has no check_tasks(tasks) -> int; add it to enable `check`")
+        return 2
+    tasks = tuple(t for s in suites for t in registry.get_suite(s))
+    return int(check_tasks(tasks))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m mjx_cf.scenes", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    for cmd in ("list", "check"):
+        p = sub.add_parser(cmd)
+        p.add_argument("suite", nargs="?", help="suite name or alias (default: all)")
+    sub.add_parser("markdown")
+    args = ap.parse_args(argv)
+    if args.cmd == "markdown":
+        print(registry.render_tasks_markdown(), end="")
+        return 0
+    try:
+        suites = [registry.resolve_suite(args.suite)] if args.suite else list(registry.SUITES)
+    except registry.UnknownSuiteError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return _list(suites) if args.cmd == "list" else _check(suites)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
