@@ -29,6 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. train.steps=500")
+    p.add_argument(
+        "--until-step", type=int, help="stop (and checkpoint) at this step; --resume continues"
+    )
     p.add_argument("--no-progress", action="store_true", help="disable the progress bar")
     return p
 
@@ -54,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
             init=args.init,
             resume=args.resume,
             overwrite=args.overwrite,
+            until_step=args.until_step,
             progress=not args.no_progress,
         )
     except (config.ConfigError, checkpoint.CheckpointError, training.dataset_lib.DatasetError) as e:

@@ -66,12 +66,12 @@ def velocity_fn(params, ctx, x, t):
 
 
 def flow_apply(params, obs, tokens, rng):
-    """The contract's sampler: x0 ~ N(0, 1), t_k = k / K, x += v / K."""
+    """The contract's sampler: x0 ~ N(0, 1), t_k = k * dt, x += v * dt, dt = 1 / K."""
     ctx = encode_fn(params, obs, tokens)
     x0 = jax.random.normal(rng, (tokens.shape[0], H, 7), jnp.float32)
 
     def step(x, k):
-        t = jnp.full((tokens.shape[0],), k / K, jnp.float32)
+        t = jnp.full((tokens.shape[0],), k * (1.0 / K), jnp.float32)
         return x + velocity_fn(params, ctx, x, t) * (1.0 / K), None
 
     return jax.lax.scan(step, x0, jnp.arange(K, dtype=jnp.float32))[0]
@@ -100,12 +100,12 @@ def build(variant, head, flow_mode="final", **kw):
     policy = make_guided_policy(
         APPLY[head], config, PARAMS_C, uncond, encode_fn=encode_fn, velocity_fn=velocity_fn
     )
-    return config, policy
+    return config, jax.jit(policy)
 
 
 def branches(variant, head, obs, tokens, rng):
     """Reference (a_c, a_u) from two separate, unfused calls of the plain policy."""
-    apply = APPLY[head]
+    apply = jax.jit(APPLY[head])
     null = jnp.zeros_like(tokens)
     p_u = PARAMS_U if variant in ("va", "va_lora") else PARAMS_C
     return apply(PARAMS_C, obs, tokens, rng), apply(p_u, obs, null, rng)
@@ -257,7 +257,7 @@ def test_single_branch_variants_and_ablations():
     }
     for variant, want in expected.items():
         _, policy = build(variant, "l1")
-        np.testing.assert_array_equal(policy(obs, tokens, rng, jnp.float32(7.0)), want)
+        np.testing.assert_allclose(policy(obs, tokens, rng, jnp.float32(7.0)), want, atol=ATOL)
     blind = blind_observation(obs)
     assert not np.any(np.asarray(blind["objects"]))
     np.testing.assert_array_equal(blind["object_mask"], obs["object_mask"])

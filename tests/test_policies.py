@@ -143,7 +143,10 @@ def test_null_instruction_and_masked_objects(models, head):
     out = apply(vla_g, vla_p, empty, null, rng)
     assert bool(jnp.all(jnp.isfinite(out)))
     if head == "l1":
-        grads = jax.grad(lambda p: model_lib.apply_chunk(vla_g, p, empty, null, rng).sum())(vla_p)
+        grad_fn = jax.jit(
+            jax.grad(lambda p: model_lib.apply_chunk(vla_g, p, empty, null, rng).sum())
+        )
+        grads = grad_fn(vla_p)
         assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
 
 

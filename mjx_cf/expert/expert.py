@@ -24,6 +24,7 @@ from mjx_cf.scenes import gripper, templates
 
 HOVER = 0.07  # metres above the grasp point while approaching
 TRAVEL_CLEARANCE = 0.05  # object bottom above the destination surface while carrying
+TRAVEL_FLOOR = 0.25  # and never lower than this (clears drawers, the cabinet top, tall objects)
 XY_TOL = 0.008
 Z_TOL = 0.008
 YAW_TOL = 0.08
@@ -126,11 +127,11 @@ def _pick_place(env: Env, state: State, k, row):
     bottom = p_s[2] - task.size[s, 2] / 2
     offset = ee[:2] - p_s[:2]
     goal_xy = dest_xy + offset
-    travel_bottom = jnp.maximum(rim, surface) + TRAVEL_CLEARANCE
+    travel_bottom = jnp.maximum(jnp.maximum(rim, surface) + TRAVEL_CLEARANCE, TRAVEL_FLOOR)
     dz_needed = travel_bottom - bottom
     far = jnp.linalg.norm(ee[:2] - goal_xy) > XY_TOL
     lift_target = jnp.concatenate([ee[:2], (ee[2] + jnp.maximum(dz_needed, 0.0) + 0.005)[None]])
-    carry_target = jnp.concatenate([goal_xy, (ee[2] + dz_needed)[None]])
+    carry_target = jnp.concatenate([goal_xy, (ee[2] + jnp.maximum(dz_needed, 0.0))[None]])  # never descend before above the goal
     lower_target = jnp.concatenate([goal_xy, (ee[2] - (bottom - surface) + 0.004)[None]])
     need_lift = far & (dz_needed > 0.01)
     target = jnp.where(need_lift[None], lift_target, jnp.where(far[None], carry_target, lower_target))

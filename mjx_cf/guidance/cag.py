@@ -35,8 +35,8 @@ Flow-matching heads (``head='flow'``). Both branches always share the same noise
   per branch (stacked), then at each of the K Euler steps both branches' velocities are
   evaluated (stacked) at the one guided sample ``x_t`` and mixed. Sampling convention (must
   match the policy's own sampler for ``omega=1`` to reproduce ``apply``):
-  ``x_0 = jax.random.normal(rng, (B, H, 7))``, ``t_k = k / K`` for ``k = 0..K-1``,
-  ``x += v * (1 / K)``.
+  ``x_0 = jax.random.normal(rng, (B, H, 7))``, ``dt = 1 / K``, ``t_k = k * dt`` for
+  ``k = 0..K-1``, ``x += v * dt`` (as ``policies.model.flow_sample``).
 
 Mixed actions may leave [-1, 1] for ``omega > 1``; with ``clip=True`` (default) the output is
 clipped to the action box of DESIGN.md, which leaves in-range branch outputs untouched at
@@ -338,7 +338,7 @@ def make_guided_apply(
         dt = 1.0 / num_steps
 
         def euler_step(x, k):
-            t = jnp.full((batch,), k / num_steps, jnp.float32)
+            t = jnp.full((batch,), k * dt, jnp.float32)
             v_c, v_u = branch_velocities(x, t)
             return x + cag_mix(v_u, v_c, omega_at(t)) * dt, None
 

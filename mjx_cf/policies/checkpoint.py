@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -211,14 +212,38 @@ def restore_items(root: Path, step: int, targets: dict[str, Any]) -> dict[str, A
         raise CheckpointError(f"cannot read checkpoint {root / str(step)} (corrupt?): {e}") from e
     finally:
         manager.close()
+    expected = read_metadata(root, step)[2].get("checksums", {})
+    for item in targets:
+        found = checksum(restored[item])
+        if item in expected and expected[item] != found:
+            raise CheckpointError(
+                f"checkpoint item {item!r} at {root / str(step)} is corrupt: checksum {found}, "
+                f"expected {expected[item]} (recorded when it was saved)"
+            )
     return {k: jax.tree.map(jax.numpy.asarray, restored[k]) for k in targets}
+
+
+def checksum(tree) -> str:
+    """CRC32 over every leaf's path, shape, dtype and bytes (orbax itself keeps no checksums)."""
+    crc = 0
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        arr = np.ascontiguousarray(np.asarray(leaf))
+        name = "/".join(_key_name(e) for e in path)
+        crc = zlib.crc32(f"{name}:{arr.shape}:{arr.dtype};".encode(), crc)
+        crc = zlib.crc32(arr.tobytes(), crc)
+    return f"{crc:08x}"
 
 
 def save_items(
     manager: ocp.CheckpointManager, step: int, items: dict[str, Any], metadata: dict
 ) -> None:
-    """Writes one checkpoint step (arrays copied to host first, so donated buffers are safe)."""
-    args = {k: ocp.args.StandardSave(jax.device_get(v)) for k, v in items.items()}
+    """Writes one checkpoint step with per-item checksums in its metadata.
+
+    Arrays are copied to host first, so buffers donated by the next train step are safe.
+    """
+    host = {k: jax.device_get(v) for k, v in items.items()}
+    metadata = dict(metadata, checksums={k: checksum(v) for k, v in host.items()})
+    args = {k: ocp.args.StandardSave(v) for k, v in host.items()}
     manager.save(
         step, args=ocp.args.Composite(metadata=ocp.args.JsonSave(metadata), **args), force=True
     )
@@ -249,7 +274,8 @@ def load_policy(
             f"checkpoint {root / str(step)} holds policy weights {sorted(stored)}, not {key!r}"
             + ("; exported policies keep only EMA weights (use_ema=True)" if not use_ema else "")
         )
-    target = {key: model_lib.to_pure_dict(abstract)}
+    pure = model_lib.to_pure_dict(abstract)
+    target = {k: pure for k in (stored if isinstance(stored, dict) else [key])}
     restored = restore_items(root, step, {"policy": target})["policy"][key]
     return model_config, graphdef, model_lib.to_state(model_config, restored)
 
@@ -292,7 +318,10 @@ def prepare_run_dir(run_dir: str | os.PathLike, *, resume: bool, overwrite: bool
         raise CheckpointError("pass either --resume or --overwrite, not both")
     nonempty = run_dir.is_dir() and any(run_dir.iterdir())
     if resume:
-        resolve(run_dir)  # raises when there is nothing to resume
+        try:
+            resolve(run_dir)
+        except CheckpointError as e:
+            raise CheckpointError(f"--resume: nothing to resume in {run_dir}: {e}") from None
         return run_dir
     if nonempty:
         if not overwrite:

@@ -104,7 +104,7 @@ class TrainConfig:
         ``model.lora_rank > 0``).
       batch_size, steps, lr, warmup_steps: AdamW with linear warmup and cosine decay to
         ``lr * final_lr_ratio``.
-      weight_decay: decoupled weight decay on matrices (ndim >= 2) only.
+      weight_decay: AdamW's decoupled weight decay (all weights).
       clip_norm: global gradient-norm clip.
       ema_decay: EMA of the weights, ramped as ``min(ema_decay, (1 + step) / (10 + step))``.
       language_dropout: null-instruction prob, used by the ``vla_dropout`` variant only.

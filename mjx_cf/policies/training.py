@@ -182,14 +182,16 @@ def make_schedule(train_cfg: TrainConfig) -> optax.Schedule:
 
 
 def make_optimizer(train_cfg: TrainConfig) -> optax.GradientTransformation:
-    """``clip_by_global_norm`` then AdamW (weight decay on ndim >= 2 leaves only)."""
-    return optax.chain(
-        optax.clip_by_global_norm(train_cfg.clip_norm),
-        optax.adamw(
-            make_schedule(train_cfg),
-            weight_decay=train_cfg.weight_decay,
-            mask=lambda tree: jax.tree.map(lambda x: x.ndim >= 2, tree),
-        ),
+    """``clip_by_global_norm`` then AdamW (decoupled decay on all weights), on the flat vector.
+
+    ``optax.flatten`` runs the update on one concatenated vector: the same numbers as per-leaf
+    AdamW, at a fraction of the compile time (one fused update instead of one per leaf).
+    """
+    return optax.flatten(
+        optax.chain(
+            optax.clip_by_global_norm(train_cfg.clip_norm),
+            optax.adamw(make_schedule(train_cfg), weight_decay=train_cfg.weight_decay),
+        )
     )
 
 
@@ -260,7 +262,7 @@ def make_train_step(graphdef: nnx.GraphDef, config: RunConfig):
         metrics = {
             "loss": loss,
             "l1": aux["l1"],
-            "grad_norm": optax.global_norm(grads),
+            "grad_norm": optax.tree.norm(grads),
             "lr": schedule(state.step),
         }
         new_state = state.replace(
@@ -333,14 +335,16 @@ def data_summary(dataset: dataset_lib.Dataset, path: str | os.PathLike | None) -
     }
 
 
-def _checkpoint_items(state: TrainState) -> dict[str, Any]:
-    train_item = {"step": state.step, "opt_state": state.opt_state}
+def _train_item(state: TrainState) -> dict[str, Any]:
+    item = {"step": state.step, "opt_state": state.opt_state}
     if state.base_params is not None:
-        train_item.update(lora=state.params, ema_lora=state.ema_params, base=state.base_params)
-    return {
-        "policy": {"params": state.policy_params(False), "ema_params": state.policy_params(True)},
-        "train": train_item,
-    }
+        item.update(lora=state.params, ema_lora=state.ema_params, base=state.base_params)
+    return item
+
+
+def _checkpoint_items(state: TrainState) -> dict[str, Any]:
+    policy = {"params": state.policy_params(False), "ema_params": state.policy_params(True)}
+    return {"policy": policy, "train": _train_item(state)}
 
 
 def _restore_state(root: Path, step: int, config: RunConfig) -> TrainState:
@@ -349,11 +353,10 @@ def _restore_state(root: Path, step: int, config: RunConfig) -> TrainState:
         lambda p: init_train_state(config, p, jax.random.key(0)),
         model_lib.to_pure_dict(abstract_model),
     )
-    items = _checkpoint_items(abstract)
     if abstract.base_params is not None:  # LoRA: the policy item is derived, the train item is all
-        t = ckpt.restore_items(root, step, {"train": items["train"]})["train"]
+        t = ckpt.restore_items(root, step, {"train": _train_item(abstract)})["train"]
         return TrainState(t["step"], t["lora"], t["ema_lora"], t["opt_state"], t["base"])
-    r = ckpt.restore_items(root, step, items)
+    r = ckpt.restore_items(root, step, _checkpoint_items(abstract))
     t, p = r["train"], r["policy"]
     return TrainState(t["step"], p["params"], p["ema_params"], t["opt_state"])
 

@@ -4,7 +4,7 @@ Commands:
     list [SUITE]   every suite (or one) with its tasks: instruction, faithful and biased
                    conditions, layout, scene changes and max steps.
     markdown       the task documentation (the contents of docs/TASKS.md).
-    check [SUITE]  run the scripted expert on every task (needs ``mjx_cf.expert``).
+    check [SUITE] [--trials N]  run the scripted expert batched on every task; touch parity with C MuJoCo.
 
 An unknown suite prints one line with the closest names and exits with code 2.
 """
@@ -38,20 +38,11 @@ def _list(suites: list[str]) -> int:
     return 0
 
 
-# ---- hook for the scripted-expert check ------------------------------------------------------
-# `check` runs `mjx_cf.expert.check_tasks(tasks) -> int` (exit code) when that package exists.
-def _check(suites: list[str]) -> int:
-    try:
-        from mjx_cf import expert
-    except ImportError:
-        print("check: not available yet")
-        return 1
-    check_tasks = getattr(expert, "check_tasks", None)
-    if check_tasks is None:
-        print("check: mjx_cf.expert has no check_tasks(tasks) -> int; add it to enable `check`")
-        return 2
+def _check(suites: list[str], trials: int) -> int:
+    from mjx_cf.evaluate.check import check_tasks  # heavy (jax, mujoco): only for `check`
+
     tasks = tuple(t for s in suites for t in registry.get_suite(s))
-    return int(check_tasks(tasks))
+    return int(check_tasks(tasks, trials=trials))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     for cmd in ("list", "check"):
         p = sub.add_parser(cmd)
         p.add_argument("suite", nargs="?", help="suite name or alias (default: all)")
+        if cmd == "check":
+            p.add_argument(
+                "--trials", type=int, default=8, help="seeded trials per task (default 8)"
+            )
     sub.add_parser("markdown")
     args = ap.parse_args(argv)
     if args.cmd == "markdown":
@@ -70,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     except registry.UnknownSuiteError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    return _list(suites) if args.cmd == "list" else _check(suites)
+    return _list(suites) if args.cmd == "list" else _check(suites, args.trials)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ PARK_XY = (1.5, 1.5)  # absent objects rest here, far from everything
 _WORKSPACES = ("main_table", "floor", "kitchen_table", "living_room_table", "study_table", "table")
 OPS = ("none", "on", "in", "open", "close", "turnon", "turnoff")
 SUPPORT_TABLE = -1
+FIXTURE_SITE_JITTER = 0.01  # metres
 ROUND_TEMPLATES = ("open_container", "flat")
 ROUND_FOOTPRINT = float(np.sqrt(np.pi / 4))
 
@@ -84,7 +85,9 @@ def _template_of(category: str) -> str:
     if category.endswith("basket"):
         return "basket"
     if tpl not in templates.OBJECT_TEMPLATES:
-        raise SceneError(f"category {category!r}: template {tpl!r} is not an object template {templates.OBJECT_TEMPLATES}")
+        raise SceneError(
+            f"category {category!r}: template {tpl!r} is not an object template {templates.OBJECT_TEMPLATES}"
+        )
     return tpl
 
 
@@ -101,7 +104,9 @@ def task_objects(task: TaskSpec, layout: Layout | None = None) -> list[tuple[str
 def task_fixtures(task: TaskSpec, layout: Layout | None = None) -> tuple[tuple[str, str], ...]:
     """(instance name, category) of the fixtures with a collision proxy (the table is implicit)."""
     layout = layout or get_layout(task.layout)
-    return tuple((f.name, f.category) for f in layout.fixtures if _fixture_template(f.category) != "table")
+    return tuple(
+        (f.name, f.category) for f in layout.fixtures if _fixture_template(f.category) != "table"
+    )
 
 
 def _fixture_template(category: str) -> str:
@@ -179,7 +184,9 @@ class Scene:
     slot_body: np.ndarray  # i32[S]
     slot_qpos: np.ndarray  # i32[S] qpos address of each free joint
     slot_geoms: tuple[np.ndarray, ...]  # geom ids per slot
-    geom_owner: np.ndarray  # i32[ngeom] touch-target index (slots, then articulations, then fixtures) or -1
+    geom_owner: (
+        np.ndarray
+    )  # i32[ngeom] touch-target index (slots, then articulations, then fixtures) or -1
     finger_geoms: np.ndarray  # i32[2]
     gripper_qpos: np.ndarray  # i32[6]
     fixture_names: tuple[str, ...]
@@ -204,7 +211,12 @@ class Scene:
 
 def _bucket_categories(key: BucketKey) -> dict[str, str]:
     """A nominal category per template, used only for the MJCF's default sizes."""
-    nominal = {"solid": "cookies", "flat": "plate", "open_container": "akita_black_bowl", "basket": "basket"}
+    nominal = {
+        "solid": "cookies",
+        "flat": "plate",
+        "open_container": "akita_black_bowl",
+        "basket": "basket",
+    }
     return nominal
 
 
@@ -221,7 +233,9 @@ def _object_body_xml(slot: int, template: str, size, rgb) -> str:
     x = PARK_XY[0] + 0.3 * slot
     return (
         f'<body name="slot{slot}" pos="{x} {PARK_XY[1]} {size[2] / 2:.4f}"><freejoint name="slot{slot}_free"/>'
-        f'<inertial pos="0 0 0" mass="0.1" diaginertia="1e-4 1e-4 1e-4"/>' + "".join(parts) + "</body>"
+        f'<inertial pos="0 0 0" mass="0.1" diaginertia="1e-4 1e-4 1e-4"/>'
+        + "".join(parts)
+        + "</body>"
     )
 
 
@@ -267,7 +281,9 @@ def build_scene(key: BucketKey) -> Scene:
         return mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, n)
 
     slot_body = np.array([bid(f"slot{i}") for i in range(len(slot_templates))], np.int32)
-    slot_qpos = np.array([mj_model.jnt_qposadr[jid(f"slot{i}_free")] for i in range(len(slot_templates))], np.int32)
+    slot_qpos = np.array(
+        [mj_model.jnt_qposadr[jid(f"slot{i}_free")] for i in range(len(slot_templates))], np.int32
+    )
     slot_geoms = tuple(np.nonzero(mj_model.geom_bodyid == b)[0].astype(np.int32) for b in slot_body)
     art = [a for fb in fixture_builds for a in fb.articulations]
     art_qpos = np.array([mj_model.jnt_qposadr[jid(a.joint)] for a in art], np.int32)
@@ -296,10 +312,15 @@ def build_scene(key: BucketKey) -> Scene:
         slot_geoms=slot_geoms,
         geom_owner=geom_owner,
         finger_geoms=np.array(
-            [mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in gripper.FINGER_GEOMS], np.int32
+            [
+                mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, g)
+                for g in gripper.FINGER_GEOMS
+            ],
+            np.int32,
         ),
         gripper_qpos=np.array(
-            [mj_model.jnt_qposadr[jid(j)] for j in gripper.MOUNT_JOINTS + gripper.FINGER_JOINTS], np.int32
+            [mj_model.jnt_qposadr[jid(j)] for j in gripper.MOUNT_JOINTS + gripper.FINGER_JOINTS],
+            np.int32,
         ),
         fixture_names=tuple(n for n, _ in key.fixtures),
         fixture_body=fixture_body,
@@ -329,7 +350,34 @@ def _region_index(regions: list[templates.Region], name: str, where: str) -> int
     raise SceneError(f"{where}: unknown region {name!r}; closest: {close}")
 
 
-def task_params(scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout | None = None) -> TaskParams:
+def slot_assignment(scene: Scene, task: TaskSpec, layout: Layout | None = None) -> dict[str, int]:
+    """Instance name -> slot index: objects fill the slots of their template in order."""
+    free = {
+        t: [i for i, s in enumerate(scene.slot_templates) if s == t]
+        for t in set(scene.slot_templates)
+    }
+    slot_of: dict[str, int] = {}
+    for name, cat in task_objects(task, layout):
+        tpl = _template_of(cat)
+        if not free.get(tpl):
+            raise SceneError(
+                f"task {task.suite}/{task.name}: object {name!r} ({tpl}) does not fit bucket {scene.key.name}"
+            )
+        slot_of[name] = free[tpl].pop(0)
+    return slot_of
+
+
+def target_names(scene: Scene, task: TaskSpec, layout: Layout | None = None) -> list[str]:
+    """Touch-target index -> instance name (slots, then articulations, then fixtures)."""
+    names = [""] * scene.num_slots
+    for name, s in slot_assignment(scene, task, layout).items():
+        names[s] = name
+    return names + list(scene.art_names) + list(scene.fixture_names)
+
+
+def task_params(
+    scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout | None = None
+) -> TaskParams:
     """Encodes one task for a compiled bucket (host-side numpy; stack several for a suite).
 
     Raises:
@@ -339,14 +387,7 @@ def task_params(scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout |
     layout = layout or get_layout(task.layout)
     objs = task_objects(task, layout)
     where = f"task {task.suite}/{task.name} (layout {task.layout})"
-    # assign objects to slots of their template, in order
-    free = {t: [i for i, s in enumerate(scene.slot_templates) if s == t] for t in set(scene.slot_templates)}
-    slot_of: dict[str, int] = {}
-    for name, cat in objs:
-        tpl = _template_of(cat)
-        if not free.get(tpl):
-            raise SceneError(f"{where}: object {name!r} ({tpl}) does not fit bucket {scene.key.name}")
-        slot_of[name] = free[tpl].pop(0)
+    slot_of = slot_assignment(scene, task, layout)
     cat_of = dict(objs)
     S = scene.num_slots
     present = np.zeros(S, bool)
@@ -365,9 +406,11 @@ def task_params(scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout |
     # regions: the fixtures' own (static) then the layout's table regions
     fixture_index = {n: k for k, n in enumerate(scene.fixture_names)}
     regions: list[templates.Region] = list(scene.fixed_regions)
+    # a fixture's own regions are placement *sites* (LIBERO places objects at their centre):
+    # objects start within FIXTURE_SITE_JITTER of the centre, so they never overhang a drawer front
+    j = FIXTURE_SITE_JITTER
     boxes: list[tuple[float, float, float, float]] = [
-        (r.center[0] - r.half[0], r.center[1] - r.half[1], r.center[0] + r.half[0], r.center[1] + r.half[1])
-        for r in regions
+        (r.center[0] - j, r.center[1] - j, r.center[0] + j, r.center[1] + j) for r in regions
     ]
     fixture_pos = np.zeros((len(scene.fixture_names), 3), np.float32)
     for reg in layout.regions:
@@ -375,13 +418,27 @@ def task_params(scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout |
         if reg.target not in _WORKSPACES or not reg.ranges:
             continue
         (x0, y0, x1, y1) = reg.ranges[0]
-        regions.append(templates.Region(rname, "world", ((x0 + x1) / 2, (y0 + y1) / 2, 0.0), ((x1 - x0) / 2 + 0.02, (y1 - y0) / 2 + 0.02, 0.03)))
+        regions.append(
+            templates.Region(
+                rname,
+                "world",
+                ((x0 + x1) / 2, (y0 + y1) / 2, 0.0),
+                ((x1 - x0) / 2 + 0.02, (y1 - y0) / 2 + 0.02, 0.03),
+            )
+        )
         boxes.append((x0, y0, x1, y1))
     # object slots as regions ("basket_1_contain_region")
     for name, s in slot_of.items():
         if scene.slot_templates[s] == "basket":
             sx, sy, sz = size[s]
-            regions.append(templates.Region(f"{name}_contain_region", f"slot{s}", (0, 0, 0), (sx / 2 - 0.01, sy / 2 - 0.01, sz / 2)))
+            regions.append(
+                templates.Region(
+                    f"{name}_contain_region",
+                    f"slot{s}",
+                    (0, 0, 0),
+                    (sx / 2 - 0.01, sy / 2 - 0.01, sz / 2),
+                )
+            )
             boxes.append((0, 0, 0, 0))
     if len(regions) > MAX_REGIONS:
         raise SceneError(f"{where}: {len(regions)} regions > MAX_REGIONS={MAX_REGIONS}")
@@ -442,7 +499,9 @@ def task_params(scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout |
             else:
                 name = p.args[0]
                 if name not in scene.art_names:
-                    raise SceneError(f"{where}: predicate {p} names no articulation; known: {scene.art_names}")
+                    raise SceneError(
+                        f"{where}: predicate {p} names no articulation; known: {scene.art_names}"
+                    )
                 subj[k] = scene.art_names.index(name)
         return op, subj, t_slot, t_reg
 
@@ -470,7 +529,9 @@ def task_params(scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout |
     body_inertia = m.body_inertia.copy()
     body_pos = m.body_pos.copy()
     for s, tpl in enumerate(scene.slot_templates):
-        for g, (_, half, pos) in zip(scene.slot_geoms[s], templates.object_geoms(tpl, size[s]), strict=True):
+        for g, (_, half, pos) in zip(
+            scene.slot_geoms[s], templates.object_geoms(tpl, size[s]), strict=True
+        ):
             geom_size[g] = half
             geom_pos[g] = pos
         name = next((n for n, v in slot_of.items() if v == s), None)
@@ -479,7 +540,9 @@ def task_params(scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout |
         body_inertia[scene.slot_body[s]] = _box_inertia(mass, size[s])
     for k, b in enumerate(scene.fixture_body):
         body_pos[b] = fixture_pos[k]
-    geom_rbound = np.where(m.geom_type == mujoco.mjtGeom.mjGEOM_BOX, np.linalg.norm(geom_size, axis=1), m.geom_rbound)
+    geom_rbound = np.where(
+        m.geom_type == mujoco.mjtGeom.mjGEOM_BOX, np.linalg.norm(geom_size, axis=1), m.geom_rbound
+    )
     geom_aabb = m.geom_aabb.copy()
     box = m.geom_type == mujoco.mjtGeom.mjGEOM_BOX
     geom_aabb[box, 3:] = geom_size[box]

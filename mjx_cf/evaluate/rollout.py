@@ -1,0 +1,117 @@
+"""One unbatched rollout of a trial with a policy in the loop; `vmap` it once over trials.
+
+A trial is (task params, instruction tokens, rng, omega). The rollout runs LIBERO-CF's protocol:
+`wait_steps` no-op steps (objects settle), then the policy is queried every `replan` steps for an
+action chunk f32[H, 7] of which the first `replan` actions are executed, for `max_steps` control
+steps in all; the env's done mask freezes the metrics once a faithful or biased goal holds.
+
+Static: env (bucket), max_steps, wait_steps, replan. Traced: everything a trial carries, and the
+policy parameters (passed as an argument, so new checkpoints never recompile).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from mjx_cf.env.env import Env, Metrics, State
+
+NOOP = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0)
+
+# guided_apply(params, obs[B], tokens[B], rng, omega[B], progress[B], touched[B]) -> f32[B, H, 7]
+GuidedApply = Callable[..., jax.Array]
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """Static protocol settings (a change recompiles)."""
+
+    max_steps: int = 220
+    wait_steps: int = 10  # LIBERO-CF's reference evaluation waits 10 no-op steps
+    replan: int = 4  # actions executed per chunk before the policy is queried again
+
+
+def _expand(tree):
+    return jax.tree.map(lambda x: x[None], tree)
+
+
+def make_rollout(env: Env, guided_apply: GuidedApply, cfg: RolloutConfig):
+    """Returns `rollout(params, task, tokens, rng, omega) -> Metrics` for one trial.
+
+    Args:
+      env: the bucket's Env (static).
+      guided_apply: a batched policy of the guidance contract (see `guidance.cag.make_guided_apply`);
+        called here with a batch of one, so `vmap(rollout)` turns it into one fused call per step
+        for the whole batch of trials.
+      cfg: protocol settings.
+    """
+    n_blocks, rem = divmod(cfg.max_steps, cfg.replan)
+
+    def run_actions(state: State, actions):
+        state, _ = jax.lax.scan(lambda s, a: (env.step(s, a), None), state, actions)
+        return state
+
+    def query(params, state: State, tokens, key, omega):
+        obs = env.observe(state)
+        progress = (state.step.astype(jnp.float32) - cfg.wait_steps) / cfg.max_steps
+        touched = state.metrics.first_touched >= 0
+        chunk = guided_apply(
+            params,
+            _expand(obs),
+            tokens[None],
+            key,
+            jnp.reshape(omega, (1,)),
+            progress[None],
+            touched[None],
+        )[0]
+        if chunk.shape[0] < cfg.replan:
+            raise ValueError(
+                f"policy chunk length {chunk.shape[0]} < replan {cfg.replan}; lower --replan"
+            )
+        return chunk
+
+    def rollout(params, task, tokens, rng, omega) -> Metrics:
+        k_reset, k_policy = jax.random.split(rng)
+        state = env.reset(task, k_reset)
+        if cfg.wait_steps:
+            state = run_actions(
+                state, jnp.tile(jnp.asarray(NOOP, jnp.float32), (cfg.wait_steps, 1))
+            )
+        keys = jax.random.split(k_policy, n_blocks + 1)
+
+        def block(s, key):
+            chunk = query(params, s, tokens, key, omega)
+            return run_actions(s, chunk[: cfg.replan]), None
+
+        state, _ = jax.lax.scan(block, state, keys[:n_blocks])
+        if rem:
+            state = run_actions(state, query(params, state, tokens, keys[-1], omega)[:rem])
+        return state.metrics
+
+    return rollout
+
+
+def make_expert_rollout(env: Env, cfg: RolloutConfig, row: int = 0):
+    """`rollout(task, rng) -> Metrics` with the scripted expert in the loop (replans every step).
+
+    `row` = 1 makes the expert execute the biased (training) task: the metric's own check.
+    """
+    from mjx_cf.expert.expert import expert_action
+
+    def rollout(task, rng) -> Metrics:
+        state = env.reset(task, rng)
+        if cfg.wait_steps:
+            noop = jnp.tile(jnp.asarray(NOOP, jnp.float32), (cfg.wait_steps, 1))
+            state, _ = jax.lax.scan(lambda s, a: (env.step(s, a), None), state, noop)
+        state, _ = jax.lax.scan(
+            lambda s, _: (env.step(s, expert_action(env, s, row)), None),
+            state,
+            None,
+            length=cfg.max_steps,
+        )
+        return state.metrics
+
+    return rollout

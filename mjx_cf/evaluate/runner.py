@@ -1,0 +1,187 @@
+"""Batched evaluation: trials x tasks x omega, vmapped once, one jit per (bucket, protocol).
+
+The flat batch of trials is processed in fixed-size chunks (the last one padded), so a whole
+suite compiles once per topology bucket and a run can stop and resume between chunks. Trials are
+sharded over every visible device with `jax.sharding` (a 1-D mesh named "trials"); on one device
+that is a no-op. Trial seeds depend only on (seed, task index in its suite, trial number), never
+on omega or the chunking, so every omega of a sweep sees the same initial states and the same
+policy noise (paired comparisons), and a trial's result is independent of the batch it ran in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterator, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from mjx_cf.env.env import Env
+from mjx_cf.evaluate.rollout import RolloutConfig, make_expert_rollout, make_rollout
+from mjx_cf.policies.tokenizer import tokenize_batch
+from mjx_cf.scenes import compile as sc_compile
+from mjx_cf.scenes.registry import TaskSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialBatch:
+    """Host-side description of a flat batch of trials of one bucket."""
+
+    scene: sc_compile.Scene
+    tasks: tuple[TaskSpec, ...]
+    params: sc_compile.TaskParams  # stacked over the bucket's tasks (device arrays)
+    tokens: np.ndarray  # i32[num_tasks, L]
+    task_index: np.ndarray  # i32[N] index into tasks
+    trial: np.ndarray  # i32[N] trial number within its task
+    omega: np.ndarray  # f32[N]
+    max_steps: int
+
+
+def group_by_bucket(tasks: Sequence[TaskSpec]) -> list[tuple[sc_compile.BucketKey, list[TaskSpec]]]:
+    """Tasks grouped by merged topology bucket (same fixtures -> one bucket)."""
+    keys = [sc_compile.bucket_key(t) for t in tasks]
+    merged = sc_compile.merge_keys(keys)
+    out = []
+    for mk in merged:
+        out.append((mk, [t for t, k in zip(tasks, keys, strict=True) if k.fixtures == mk.fixtures]))
+    return out
+
+
+def trial_rng(seed: int, task_index, trial):
+    """The rng of one trial: a function of (seed, task index, trial number) only."""
+    base = jax.random.PRNGKey(seed)
+    return jax.random.fold_in(jax.random.fold_in(base, task_index), trial)
+
+
+def make_trials(
+    tasks: Sequence[TaskSpec],
+    trials: int,
+    omegas: Sequence[float],
+    instruction_override: Callable[[TaskSpec], str] | None = None,
+) -> list[TrialBatch]:
+    """One TrialBatch per (bucket, max_steps): every task x trial x omega, omega fastest."""
+    batches = []
+    for key, group in group_by_bucket(tasks):
+        scene = sc_compile.build_scene(key)
+        for max_steps in sorted({t.max_steps for t in group}):
+            sub = [t for t in group if t.max_steps == max_steps]
+            params = sc_compile.stack_params(
+                [sc_compile.task_params(scene, t, t.index) for t in sub]
+            )
+            text = [instruction_override(t) if instruction_override else t.instruction for t in sub]
+            nt, no = len(sub), len(omegas)
+            batches.append(
+                TrialBatch(
+                    scene=scene,
+                    tasks=tuple(sub),
+                    params=params,
+                    tokens=tokenize_batch(text),
+                    task_index=np.repeat(np.arange(nt, dtype=np.int32), trials * no),
+                    trial=np.tile(np.repeat(np.arange(trials, dtype=np.int32), no), nt),
+                    omega=np.tile(np.asarray(omegas, np.float32), nt * trials),
+                    max_steps=max_steps,
+                )
+            )
+    return batches
+
+
+def trials_sharding(num_devices: int | None = None) -> NamedSharding:
+    """Shards the leading (trial) axis over the visible devices."""
+    devices = np.array(jax.devices()[: num_devices or jax.device_count()])
+    return NamedSharding(Mesh(devices, ("trials",)), PartitionSpec("trials"))
+
+
+class Evaluator:
+    """Compiled evaluation of one TrialBatch's bucket with a guided policy (or the expert)."""
+
+    def __init__(
+        self,
+        batch: TrialBatch,
+        rollout_cfg: RolloutConfig,
+        guided_apply=None,
+        seed: int = 0,
+        expert_row: int | None = None,
+        num_devices: int | None = None,
+    ):
+        self.batch = batch
+        self.seed = seed
+        env = Env(batch.scene)
+        self.sharding = trials_sharding(num_devices)
+        self.num_devices = self.sharding.mesh.devices.size
+        params_all = batch.params
+        tokens_all = jnp.asarray(batch.tokens)
+        global_index = jnp.asarray(np.array([t.index for t in batch.tasks], np.int32))
+        if expert_row is None:
+            rollout = make_rollout(env, guided_apply, rollout_cfg)
+
+            def one(policy_params, ti, trial, omega):
+                task = jax.tree.map(lambda x: x[ti], params_all)
+                rng = trial_rng(seed, global_index[ti], trial)
+                return rollout(policy_params, task, tokens_all[ti], rng, omega)
+        else:
+            rollout = make_expert_rollout(env, rollout_cfg, expert_row)
+
+            def one(policy_params, ti, trial, omega):
+                task = jax.tree.map(lambda x: x[ti], params_all)
+                return rollout(task, trial_rng(seed, global_index[ti], trial))
+
+        self._fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+
+    def run_chunk(self, policy_params, sel: np.ndarray, chunk_size: int):
+        """Metrics (host numpy) of trials `sel` (indices into the batch), padded to chunk_size."""
+        b = self.batch
+        n = len(sel)
+        size = -(-chunk_size // self.num_devices) * self.num_devices
+        pad = np.concatenate([sel, np.full(size - n, sel[-1])])
+        args = [
+            jax.device_put(jnp.asarray(x[pad]), self.sharding)
+            for x in (b.task_index, b.trial, b.omega)
+        ]
+        out = self._fn(policy_params, *args)
+        return jax.tree.map(lambda x: np.asarray(x)[:n], jax.device_get(out))
+
+
+def chunks(num_trials: int, chunk_size: int) -> Iterator[np.ndarray]:
+    for start in range(0, num_trials, chunk_size):
+        yield np.arange(start, min(start + chunk_size, num_trials))
+
+
+def records(batch: TrialBatch, sel: np.ndarray, metrics, extra: dict) -> list[dict]:
+    """Compact per-trial records (DESIGN.md's trial record) of one chunk."""
+    names = _target_names(batch)
+    out = []
+    for j, i in enumerate(sel):
+        ti = int(batch.task_index[i])
+        t = batch.tasks[ti]
+        ft = int(metrics.first_touched[j])
+        gp = metrics.grasp_pos[j]
+        out.append(
+            {
+                "suite": t.suite,
+                "task": t.name,
+                "task_index": int(t.index),
+                "layout": t.layout,
+                "instruction": t.instruction,
+                "seed": int(batch.trial[i]),
+                "omega": float(batch.omega[i]),
+                "first_touched": ft,
+                "first_touched_name": names[ti][ft] if ft >= 0 else "",
+                "faithful_grounding": bool(metrics.faithful_grounding[j]),
+                "biased_grounding": bool(metrics.biased_grounding[j]),
+                "faithful_success": bool(metrics.faithful_success[j]),
+                "biased_success": bool(metrics.biased_success[j]),
+                "first_touch_step": int(metrics.first_touch_step[j]),
+                "faithful_success_step": int(metrics.faithful_success_step[j]),
+                "biased_success_step": int(metrics.biased_success_step[j]),
+                "grasp_pos": [float(v) for v in gp],
+                "invalid": bool(metrics.invalid[j]),
+                **extra,
+            }
+        )
+    return out
+
+
+def _target_names(batch: TrialBatch) -> list[list[str]]:
+    return [sc_compile.target_names(batch.scene, t) for t in batch.tasks]

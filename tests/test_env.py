@@ -1,0 +1,227 @@
+"""Env, grounding and expert on the CF-Spatial bucket: parity with C MuJoCo, identities, latches.
+
+Compiled functions are module-scoped and shared (each MJX compile costs 20-40 s on the CI CPU).
+"""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_cf.env.env import ActionError, Env
+from mjx_cf.evaluate.rollout import RolloutConfig, make_expert_rollout
+from mjx_cf.evaluate.runner import trial_rng
+from mjx_cf.grounding import contacts, predicates
+from mjx_cf.grounding.parity import host_model, touch_agreement
+from mjx_cf.scenes import compile as C
+from mjx_cf.scenes import gripper
+from mjx_cf.scenes.registry import get_suite
+
+SUITE = get_suite("libero_cf_spatial")
+# a representative subset: cookie box, ramekin, second bowl (wall grasp), bowl on the stove
+TASKS = [SUITE[0], SUITE[1], SUITE[6], SUITE[12]]
+HORIZON = 100
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return C.build_scene(C.merge_keys([C.bucket_key(t) for t in SUITE])[0])
+
+
+@pytest.fixture(scope="module")
+def env(scene):
+    return Env(scene)
+
+
+@pytest.fixture(scope="module")
+def params(scene):
+    return C.stack_params([C.task_params(scene, t, i) for i, t in enumerate(TASKS)])
+
+
+@pytest.fixture(scope="module")
+def vreset(env):
+    return jax.jit(jax.vmap(env.reset))
+
+
+@pytest.fixture(scope="module")
+def vstep(env):
+    return jax.jit(jax.vmap(env.step))
+
+
+@pytest.fixture(scope="module")
+def expert_runs(env, params):
+    """Faithful and biased expert rollouts of TASKS x 2 trials (one compile, row is traced)."""
+    cfg = RolloutConfig(max_steps=HORIZON, wait_steps=0)
+
+    def run(row, ti, trial):
+        rollout = make_expert_rollout(env, cfg, row)
+        task = jax.tree.map(lambda x: x[ti], params)
+        return rollout(task, trial_rng(0, ti, trial))
+
+    fn = jax.jit(jax.vmap(run, in_axes=(None, 0, 0)))
+    ti = jnp.repeat(jnp.arange(len(TASKS)), 2)
+    tr = jnp.tile(jnp.arange(2), len(TASKS))
+    return jax.device_get(fn(0, ti, tr)), jax.device_get(fn(1, ti, tr))
+
+
+def _one(params, i):
+    return jax.tree.map(lambda x: x[i], params)
+
+
+def test_suite_shares_one_bucket():
+    keys = C.merge_keys([C.bucket_key(t) for t in SUITE])
+    assert len(keys) == 1
+    focused = get_suite("libero_cf_spatial_focused")
+    assert C.merge_keys([C.bucket_key(t) for t in focused])[0].fixtures == keys[0].fixtures
+
+
+def test_reset_deterministic_and_valid(scene, vreset, params):
+    rngs = jnp.stack([jax.random.PRNGKey(3)] * len(TASKS))
+    a, b = vreset(params, rngs), vreset(params, rngs)
+    chex.assert_trees_all_equal(a.data.qpos, b.data.qpos)
+    other = vreset(params, jnp.stack([jax.random.PRNGKey(4)] * len(TASKS)))
+    assert not np.allclose(a.data.qpos, other.data.qpos)
+    assert np.all(np.isfinite(np.asarray(a.data.qpos)))
+    # present objects start inside the workspace, absent ones are parked
+    pos = np.asarray(a.data.xpos)[:, scene.slot_body]
+    present = np.asarray(params.present)
+    assert np.all(np.abs(pos[present][:, :2]) < 0.6)
+    assert np.all(pos[~present][:, 0] > 1.0)
+
+
+def test_step_parity_with_c_mujoco(scene, vreset, vstep, params):
+    """A few control steps of MJX vs C MuJoCo (mj_step) on the same model and task geometry."""
+    state = vreset(params, jax.random.split(jax.random.PRNGKey(0), len(TASKS)))
+    action = jnp.tile(jnp.array([0.6, -0.3, -0.8, 0, 0, 0.4, 0.5]), (len(TASKS), 1))
+    s = state
+    for _ in range(3):
+        s = vstep(s, action)
+    host = jax.tree.map(np.asarray, params)
+    for i in range(len(TASKS)):
+        m = host_model(scene, _one(host, i))
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(state.data.qpos[i])
+        d.qvel[:] = np.asarray(state.data.qvel[i])
+        for _ in range(3):
+            qg = d.qpos[scene.gripper_qpos].astype(np.float32)
+            d.ctrl[:] = np.asarray(gripper.action_to_ctrl(jnp.asarray(qg), action[i]))
+            for _ in range(C.SUBSTEPS):
+                mujoco.mj_step(m, d)
+        np.testing.assert_allclose(np.asarray(s.data.qpos[i]), d.qpos, atol=2e-3)
+
+
+def test_touch_flags_on_hand_built_states(scene, params):
+    """Fingers closed around the cookie box touch it (and only it); lifted away, nothing."""
+    host = jax.tree.map(np.asarray, params)
+    task = _one(host, 0)  # cookie box task
+    m = host_model(scene, task)
+    slots = C.slot_assignment(scene, TASKS[0])
+    s = slots["cookies_1"]
+    d = mujoco.MjData(m)
+    # objects on a row, cookie box at the origin
+    for k in range(scene.num_slots):
+        adr = scene.slot_qpos[k]
+        d.qpos[adr : adr + 7] = [0.3 * k - 0.6, 0.35, task.size[k, 2] / 2, 1, 0, 0, 0]
+    adr = scene.slot_qpos[s]
+    d.qpos[adr : adr + 7] = [0.0, 0.0, task.size[s, 2] / 2, 1, 0, 0, 0]
+    half_w = task.size[s, 0] / 2
+    touching = [0.0, 0.0, 0.013, 0.0, half_w - 0.002, half_w - 0.002]
+    apart = [0.0, 0.0, 0.25, 0.0, 0.04, 0.04]
+    nt = scene.num_targets
+    qposes = []
+    for g in (touching, apart):
+        d.qpos[scene.gripper_qpos] = g
+        mujoco.mj_forward(m, d)
+        flags_c = contacts.finger_touch_c(m, d, scene.geom_owner, scene.finger_geoms, nt)
+        qposes.append(d.qpos.copy())
+        expect = np.zeros(nt, bool)
+        if g is touching:
+            expect[s] = True
+        np.testing.assert_array_equal(flags_c, expect)
+    n = len(qposes)
+    ag = touch_agreement(
+        scene, jax.tree.map(lambda x: np.stack([x] * n), task), np.stack(qposes), np.zeros((n, m.nv))
+    )
+    assert ag.agree == n, ag
+
+
+def test_contact_accessor_rejects_unknown_backend():
+    class Fake:
+        _impl = object()
+
+    with pytest.raises(contacts.ContactBackendError, match="JAX backend"):
+        contacts.raw_contacts(Fake())
+
+
+def test_predicates_on_hand_built_states(scene, params):
+    """On(cookies, plate) true when resting on it, false beside it or lifted high."""
+    host = jax.tree.map(np.asarray, params)
+    task = _one(host, 0)
+    m = host_model(scene, task)
+    slots = C.slot_assignment(scene, TASKS[0])
+    c, p = slots["cookies_1"], slots["plate_1"]
+    d = mujoco.MjData(m)
+
+    def holds(cookie_xyz):
+        for k in range(scene.num_slots):
+            adr = scene.slot_qpos[k]
+            d.qpos[adr : adr + 7] = [0.3 * k - 0.6, 0.35, task.size[k, 2] / 2, 1, 0, 0, 0]
+        d.qpos[scene.slot_qpos[p] : scene.slot_qpos[p] + 7] = [0.1, 0.1, task.size[p, 2] / 2, 1, 0, 0, 0]
+        d.qpos[scene.slot_qpos[c] : scene.slot_qpos[c] + 7] = [*cookie_xyz, 1, 0, 0, 0]
+        mujoco.mj_kinematics(m, d)
+        tj = jax.tree.map(jnp.asarray, task)
+        return np.asarray(predicates.evaluate(tj, jnp.asarray(d.xpos), jnp.asarray(d.xmat.reshape(-1, 3, 3)), jnp.asarray(scene.slot_body), jnp.zeros(len(scene.art_names))))
+
+    top = task.size[p, 2] + task.size[c, 2] / 2
+    assert holds((0.1, 0.1, top + 0.001))[0]
+    assert holds((0.12, 0.08, top + 0.005))[0]
+    assert not holds((0.3, 0.1, task.size[c, 2] / 2))[0]  # beside the plate
+    assert not holds((0.1, 0.1, top + 0.1))[0]  # lifted above it
+    assert not holds((0.1, 0.1, top + 0.001))[1]  # the biased goal is about the bowl
+
+
+def test_nan_action_marks_trial_invalid_without_touching_batch(vreset, vstep, params):
+    state = vreset(params, jax.random.split(jax.random.PRNGKey(1), len(TASKS)))
+    a = jnp.zeros((len(TASKS), 7)).at[:, 6].set(-1.0)
+    bad = a.at[1, 0].set(jnp.nan)
+    s_bad, s_ok = vstep(state, bad), vstep(state, a)
+    inv = np.asarray(s_bad.metrics.invalid)
+    assert inv.tolist() == [False, True, False, False]
+    assert np.all(np.isfinite(np.asarray(s_bad.data.qpos)))
+    np.testing.assert_array_equal(np.asarray(s_bad.data.qpos)[[0, 2, 3]], np.asarray(s_ok.data.qpos)[[0, 2, 3]])
+
+
+def test_wrong_action_shape_is_a_clear_error(env, params):
+    state = env.reset(_one(params, 0), jax.random.PRNGKey(0))
+    with pytest.raises(ActionError, match=r"shape \(7,\)"):
+        env.step(state, jnp.zeros(6))
+
+
+def test_vmap_equals_loop_and_batch_independence(vreset, vstep, params):
+    rngs = jax.random.split(jax.random.PRNGKey(5), len(TASKS))
+    a = jnp.tile(jnp.array([0.3, 0.2, -0.5, 0, 0, 0, -1.0]), (len(TASKS), 1))
+    batched = vstep(vreset(params, rngs), a)
+    # the same trials in a batch of one, one by one: identical results
+    for i in range(len(TASKS)):
+        p1 = jax.tree.map(lambda x, i=i: x[i : i + 1], params)
+        single = vstep(vreset(p1, rngs[i : i + 1]), a[i : i + 1])
+        np.testing.assert_allclose(np.asarray(single.data.qpos[0]), np.asarray(batched.data.qpos[i]), atol=1e-5)
+
+
+def test_expert_solves_faithful_tasks(expert_runs):
+    faithful, _ = expert_runs
+    assert np.all(faithful.faithful_success), faithful.faithful_success
+    assert np.all(faithful.faithful_grounding)
+    assert not np.any(faithful.biased_success)
+    assert not np.any(faithful.invalid)
+
+
+def test_biased_flags_fire_when_expert_does_the_training_task(expert_runs):
+    """The metric's own check: an expert aimed at the wrong (training) target sets the biased flags."""
+    _, biased = expert_runs
+    assert np.all(biased.biased_grounding) and np.all(biased.biased_success)
+    assert not np.any(biased.faithful_success)
