@@ -248,11 +248,13 @@ class Env:
             jnp.asarray(sc.fixture_art) >= 0, arts[jnp.clip(jnp.asarray(sc.fixture_art), 0)] if len(sc.art_names) else 0.0, 0.0
         )
         fshape = jnp.zeros((NF, 4)).at[:, 3].set(1.0)
+        fquat = d.xquat[sc.fixture_body]
+        fyaw = 2 * jnp.arctan2(fquat[:, 3], fquat[:, 0])
         fix_feat = jnp.concatenate(
             [
                 d.xpos[sc.fixture_body],
-                jnp.ones((NF, 1)),
-                jnp.zeros((NF, 1)),
+                jnp.cos(fyaw)[:, None],
+                jnp.sin(fyaw)[:, None],
                 jnp.asarray(sc.fixture_size),
                 jnp.asarray(sc.fixture_rgb),
                 fshape,

@@ -94,7 +94,8 @@ def check_tasks(
         n_traj, n_snap = qp.shape[:2]
         pick = rng.choice(n_traj * n_snap, size=min(parity_states, n_traj * n_snap), replace=False)
         traj, snap = np.divmod(pick, n_snap)
-        task_of = jax.tree.map(lambda x: np.asarray(x)[ti[traj]], params)
+        rows = ti[traj]
+        task_of = jax.tree.map(lambda x, rows=rows: np.asarray(x)[rows], params)
         ag = touch_agreement(scene, task_of, qp[traj, snap], qv[traj, snap])
         print(
             f"touch flags vs C MuJoCo: {ag.agree}/{ag.states} states agree ({100 * ag.rate:.2f}%), "

@@ -41,54 +41,49 @@ def _expand(tree):
 def make_rollout(env: Env, guided_apply: GuidedApply, cfg: RolloutConfig):
     """Returns `rollout(params, task, tokens, rng, omega) -> Metrics` for one trial.
 
+    One `lax.scan` over all `wait_steps + max_steps` control steps holds the only copy of
+    `env.step` in the program; the policy is queried under a `lax.cond` whose predicate depends on
+    the step index alone (not on the trial), so under `vmap` it stays a real branch: the policy
+    runs once every `replan` steps for the whole batch, as one fused call.
+
     Args:
       env: the bucket's Env (static).
       guided_apply: a batched policy of the guidance contract (see `guidance.cag.make_guided_apply`);
-        called here with a batch of one, so `vmap(rollout)` turns it into one fused call per step
+        called here with a batch of one, so `vmap(rollout)` turns it into one fused call per query
         for the whole batch of trials.
       cfg: protocol settings.
     """
-    n_blocks, rem = divmod(cfg.max_steps, cfg.replan)
-
-    def run_actions(state: State, actions):
-        state, _ = jax.lax.scan(lambda s, a: (env.step(s, a), None), state, actions)
-        return state
+    total = cfg.wait_steps + cfg.max_steps
+    noop = jnp.asarray(NOOP, jnp.float32)
 
     def query(params, state: State, tokens, key, omega):
         obs = env.observe(state)
         progress = (state.step.astype(jnp.float32) - cfg.wait_steps) / cfg.max_steps
         touched = state.metrics.first_touched >= 0
-        chunk = guided_apply(
-            params,
-            _expand(obs),
-            tokens[None],
-            key,
-            jnp.reshape(omega, (1,)),
-            progress[None],
-            touched[None],
+        return guided_apply(
+            params, _expand(obs), tokens[None], key, jnp.reshape(omega, (1,)), progress[None], touched[None]
         )[0]
-        if chunk.shape[0] < cfg.replan:
-            raise ValueError(
-                f"policy chunk length {chunk.shape[0]} < replan {cfg.replan}; lower --replan"
-            )
-        return chunk
 
     def rollout(params, task, tokens, rng, omega) -> Metrics:
         k_reset, k_policy = jax.random.split(rng)
         state = env.reset(task, k_reset)
-        if cfg.wait_steps:
-            state = run_actions(
-                state, jnp.tile(jnp.asarray(NOOP, jnp.float32), (cfg.wait_steps, 1))
+        shape = jax.eval_shape(query, params, state, tokens, k_policy, omega).shape
+        if shape[0] < cfg.replan:
+            raise ValueError(f"policy chunk length {shape[0]} < replan {cfg.replan}; lower --replan")
+
+        def body(carry, t):
+            s, chunk = carry
+            i = t - cfg.wait_steps
+            ask = (i >= 0) & (i % cfg.replan == 0)
+            chunk = jax.lax.cond(
+                ask,
+                lambda: query(params, s, tokens, jax.random.fold_in(k_policy, t), omega),
+                lambda: chunk,
             )
-        keys = jax.random.split(k_policy, n_blocks + 1)
+            a = jnp.where(i >= 0, chunk[jnp.maximum(i, 0) % cfg.replan], noop)
+            return (env.step(s, a), chunk), None
 
-        def block(s, key):
-            chunk = query(params, s, tokens, key, omega)
-            return run_actions(s, chunk[: cfg.replan]), None
-
-        state, _ = jax.lax.scan(block, state, keys[:n_blocks])
-        if rem:
-            state = run_actions(state, query(params, state, tokens, keys[-1], omega)[:rem])
+        (state, _), _ = jax.lax.scan(body, (state, jnp.zeros(shape, jnp.float32)), jnp.arange(total))
         return state.metrics
 
     return rollout

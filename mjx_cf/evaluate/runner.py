@@ -163,6 +163,8 @@ def records(batch: TrialBatch, sel: np.ndarray, metrics, extra: dict) -> list[di
                 "task": t.name,
                 "task_index": int(t.index),
                 "layout": t.layout,
+                "scene": t.layout,
+                "target_name": t.faithful_targets[0] if t.faithful_targets else "",
                 "instruction": t.instruction,
                 "seed": int(batch.trial[i]),
                 "omega": float(batch.omega[i]),

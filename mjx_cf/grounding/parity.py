@@ -44,6 +44,7 @@ def host_model(scene: Scene, task: TaskParams) -> mujoco.MjModel:
     m.body_mass[:] = np.asarray(task.body_mass)
     m.body_inertia[:] = np.asarray(task.body_inertia)
     m.body_pos[:] = np.asarray(task.body_pos)
+    m.body_quat[:] = np.asarray(task.body_quat)
     return m
 
 

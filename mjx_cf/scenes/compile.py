@@ -75,7 +75,7 @@ def proxy_size(category: str) -> np.ndarray:
     proxies overlap where the real round objects would not only rarely.
     """
     size = np.asarray(load_categories()[category].size, np.float32).copy()
-    if _template_of(category) in ROUND_TEMPLATES:
+    if _template_of(category) in ROUND_TEMPLATES and category not in templates.HANDLES:
         size[:2] *= ROUND_FOOTPRINT
     return size
 
@@ -170,6 +170,7 @@ class TaskParams:
     body_mass: jax.Array
     body_inertia: jax.Array
     body_pos: jax.Array
+    body_quat: jax.Array  # fixtures take their LIBERO placement yaw
     task_id: jax.Array  # i32 scalar, index into the suite
 
 
@@ -198,6 +199,7 @@ class Scene:
     art_qpos: np.ndarray  # i32[NA]
     art_range: np.ndarray  # f32[NA, 2]
     art_body: np.ndarray  # i32[NA]
+    articulations: tuple[templates.Articulation, ...]  # handle geometry etc. (the expert reads it)
     fixed_regions: tuple[templates.Region, ...]  # regions defined by fixtures (static)
 
     @property
@@ -227,7 +229,7 @@ def _object_body_xml(slot: int, template: str, size, rgb) -> str:
         parts.append(
             f'<geom name="slot{slot}_g{j}" type="box" size="{half[0]:.5f} {half[1]:.5f} {half[2]:.5f}" '
             f'pos="{pos[0]:.5f} {pos[1]:.5f} {pos[2]:.5f}" contype="{ct}" conaffinity="{ca}" '
-            f'friction="1.2 0.01 0.001" rgba="{rgb[0]:.3f} {rgb[1]:.3f} {rgb[2]:.3f} 1" '
+            f'{templates.ROLE_CONTACT[role]} rgba="{rgb[0]:.3f} {rgb[1]:.3f} {rgb[2]:.3f} 1" '
             f'solref="0.01 1" solimp="0.95 0.99 0.001"/>'
         )
     x = PARK_XY[0] + 0.3 * slot
@@ -331,6 +333,7 @@ def build_scene(key: BucketKey) -> Scene:
         art_qpos=art_qpos,
         art_range=np.array([[a.lo, a.hi] for a in art], np.float32).reshape(-1, 2),
         art_body=np.array([bid(a.body) for a in art], np.int32),
+        articulations=tuple(art),
         fixed_regions=tuple(r for fb in fixture_builds for r in fb.regions),
     )
 
@@ -413,6 +416,7 @@ def task_params(
         (r.center[0] - j, r.center[1] - j, r.center[0] + j, r.center[1] + j) for r in regions
     ]
     fixture_pos = np.zeros((len(scene.fixture_names), 3), np.float32)
+    fixture_yaw = np.zeros(len(scene.fixture_names), np.float32)
     for reg in layout.regions:
         rname = reg.name
         if reg.target not in _WORKSPACES or not reg.ranges:
@@ -453,7 +457,7 @@ def task_params(
     art_init = np.zeros(len(scene.art_names), np.float32)
     for pred in task_init(task, layout):
         op, args = pred[0], pred[1:]
-        if op == "open":
+        if op in ("open", "turnon"):
             if args[0] in scene.art_names:
                 art_init[scene.art_names.index(args[0])] = 1.0
             continue
@@ -463,6 +467,8 @@ def task_params(
         if subj in fixture_index:
             (x0, y0, x1, y1) = layout.region(target).ranges[0]
             fixture_pos[fixture_index[subj]] = ((x0 + x1) / 2, (y0 + y1) / 2, 0.0)
+            yaw = layout.region(target).yaw_rotation
+            fixture_yaw[fixture_index[subj]] = 0.0 if yaw is None else (yaw[0] + yaw[1]) / 2
             continue
         if subj not in slot_of:
             raise SceneError(f"{where}: :init places {subj!r}, which is not an object of the scene")
@@ -528,18 +534,21 @@ def task_params(
     body_mass = m.body_mass.copy()
     body_inertia = m.body_inertia.copy()
     body_pos = m.body_pos.copy()
+    body_quat = m.body_quat.copy()
     for s, tpl in enumerate(scene.slot_templates):
+        name = next((n for n, v in slot_of.items() if v == s), None)
+        handle = templates.HANDLES.get(cat_of[name]) if name else None
         for g, (_, half, pos) in zip(
-            scene.slot_geoms[s], templates.object_geoms(tpl, size[s]), strict=True
+            scene.slot_geoms[s], templates.object_geoms(tpl, size[s], handle), strict=True
         ):
             geom_size[g] = half
             geom_pos[g] = pos
-        name = next((n for n, v in slot_of.items() if v == s), None)
         mass = float(cats[cat_of[name]].mass) if name else 0.1
         body_mass[scene.slot_body[s]] = mass
         body_inertia[scene.slot_body[s]] = _box_inertia(mass, size[s])
     for k, b in enumerate(scene.fixture_body):
         body_pos[b] = fixture_pos[k]
+        body_quat[b] = (np.cos(fixture_yaw[k] / 2), 0.0, 0.0, np.sin(fixture_yaw[k] / 2))
     geom_rbound = np.where(
         m.geom_type == mujoco.mjtGeom.mjGEOM_BOX, np.linalg.norm(geom_size, axis=1), m.geom_rbound
     )
@@ -584,6 +593,7 @@ def task_params(
         body_mass=body_mass.astype(np.float32),
         body_inertia=body_inertia.astype(np.float32),
         body_pos=body_pos.astype(np.float32),
+        body_quat=body_quat.astype(np.float32),
         task_id=np.int32(task_id),
     )
 
@@ -603,4 +613,5 @@ def task_model(scene: Scene, task: TaskParams) -> mjx.Model:
         body_mass=task.body_mass,
         body_inertia=task.body_inertia,
         body_pos=task.body_pos,
+        body_quat=task.body_quat,
     )

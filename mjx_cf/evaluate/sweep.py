@@ -1,0 +1,193 @@
+"""The guidance-scale sweep as a library: plan -> compiled evaluators -> chunked, resumable records.
+
+A *unit* of work is (head, guidance variant, trial batch of one bucket and horizon); each unit's
+trials (tasks x trials x omega, omega traced) run through ONE compiled program in fixed-size
+chunks. Single-branch variants (`none`, `vision_only`, `language_only`) ignore omega and run once
+(omega recorded as 1.0). Chunks are numbered globally in plan order, so `--resume` re-runs only
+the chunks without a complete file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mjx_cf.evaluate.rollout import RolloutConfig
+from mjx_cf.evaluate.runner import Evaluator, TrialBatch, make_trials, records
+from mjx_cf.guidance.cag import (
+    SINGLE_BRANCH_VARIANTS,
+    GuidanceConfig,
+    guidance_params,
+    make_guided_apply,
+)
+from mjx_cf.policies import checkpoint as ckpt
+from mjx_cf.policies import model as model_lib
+from mjx_cf.scenes.registry import get_suite
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+# which bundled checkpoint serves which role, per head
+BUNDLED = {
+    "vla": "vla_{head}",
+    "vla_dropout": "vla_dropout_{head}",
+    "va": "va_{head}",
+    "va_lora": "va_lora_{head}",
+}
+
+
+class PolicyLoadError(ValueError):
+    """A checkpoint is missing or does not fit (message names what was expected and found)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadedPolicy:
+    name: str
+    path: str
+    config: model_lib.ModelConfig
+    graphdef: object
+    params: object
+
+
+@functools.cache
+def _load(path: str) -> LoadedPolicy:
+    p = Path(path)
+    if not p.exists():
+        raise PolicyLoadError(f"checkpoint {path} does not exist")
+    try:
+        config, graphdef, params = ckpt.load_policy(p)
+    except ckpt.CheckpointError as e:
+        raise PolicyLoadError(f"checkpoint {path}: {e}") from None
+    return LoadedPolicy(p.name, str(p), config, graphdef, params)
+
+
+def bundled_path(role: str, head: str) -> str:
+    return str(CHECKPOINT_DIR / BUNDLED[role].format(head=head))
+
+
+def policies_for(head: str, variant: str, policy: str | None, prior: str | None) -> tuple[LoadedPolicy, LoadedPolicy | None]:
+    """(conditional policy, unconditional prior or None) for one head and guidance variant."""
+    role = "vla_dropout" if variant == "dropout" else "vla"
+    cond = _load(policy or bundled_path(role, head))
+    uncond = None
+    if variant in ("va", "va_lora"):
+        uncond = _load(prior or bundled_path(variant, head))
+        a = jax.tree.structure(cond.params)
+        b = jax.tree.structure(uncond.params)
+        if a != b:
+            raise PolicyLoadError(
+                f"prior {uncond.path} does not share the policy's architecture ({cond.path}); "
+                "train the prior with the same model config (a VA is the VLA's architecture with language off)"
+            )
+    for p in (cond, uncond):
+        if p is not None and p.config.head != head:
+            raise PolicyLoadError(f"checkpoint {p.path} has head {p.config.head!r}, but --head asks for {head!r}")
+    return cond, uncond
+
+
+@dataclasses.dataclass
+class Unit:
+    head: str
+    guidance: str
+    batch: TrialBatch
+    cond: LoadedPolicy
+    uncond: LoadedPolicy | None
+    first_chunk: int
+    num_chunks: int
+
+
+def plan(
+    suites: Sequence[str],
+    heads: Sequence[str],
+    guidance: Sequence[str],
+    omegas: Sequence[float],
+    trials: int,
+    chunk_size: int,
+    policy: str | None = None,
+    prior: str | None = None,
+) -> list[Unit]:
+    """Every unit of a sweep, in a fixed order (so chunk numbers are stable across resumes)."""
+    tasks = [t for s in suites for t in get_suite(s)]
+    units = []
+    next_chunk = 0
+    for head in heads:
+        for g in guidance:
+            cond, uncond = policies_for(head, g, policy, prior)
+            om = [1.0] if g in SINGLE_BRANCH_VARIANTS else list(omegas)
+            for batch in make_trials(tasks, trials, om):
+                n = -(-len(batch.task_index) // chunk_size)
+                units.append(Unit(head, g, batch, cond, uncond, next_chunk, n))
+                next_chunk += n
+    return units
+
+
+def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
+    """(guided_apply, params) of a unit: one fused call per control query."""
+    gd = unit.cond.graphdef
+    gcfg = GuidanceConfig(
+        variant=unit.guidance,
+        head=unit.head,
+        flow_mode=flow_mode if unit.head == "flow" else "final",
+        schedule=schedule,
+        flow_steps=unit.cond.config.flow_steps,
+    )
+
+    def apply_fn(params, obs, tokens, rng):
+        return model_lib.apply_chunk(gd, params, obs, tokens, rng)
+
+    def encode_fn(params, obs, tokens):
+        return model_lib.encode(gd, params, obs, tokens)
+
+    def velocity_fn(params, ctx, x_t, t):
+        return model_lib.velocity(gd, params, ctx, x_t, t)
+
+    guided = make_guided_apply(apply_fn, gcfg, encode_fn, velocity_fn)
+    params = guidance_params(gcfg, unit.cond.params, unit.uncond.params if unit.uncond else None)
+
+    def rollout_apply(params, obs, tokens, rng, omega, progress, touched):
+        return guided(params, obs, tokens, rng, omega, progress=progress, touched=touched)
+
+    return rollout_apply, params
+
+
+def run(
+    units: Sequence[Unit],
+    pending: set[int],
+    write_chunk: Callable[[int, list[dict]], None],
+    chunk_size: int,
+    seed: int,
+    rollout_cfg: Callable[[int], RolloutConfig],
+    flow_mode: str = "final",
+    schedule: str = "constant",
+    progress=None,
+) -> dict:
+    """Runs the pending chunks of every unit; returns timing stats."""
+    stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0}
+    for unit in units:
+        todo = [c for c in range(unit.first_chunk, unit.first_chunk + unit.num_chunks) if c in pending]
+        if not todo:
+            continue
+        apply, params = guided_apply_for(unit, flow_mode, schedule)
+        ev = Evaluator(unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed)
+        stats["compiles"] += 1
+        n = len(unit.batch.task_index)
+        for c in todo:
+            k = c - unit.first_chunk
+            sel = np.arange(k * chunk_size, min((k + 1) * chunk_size, n))
+            t0 = time.time()
+            metrics = ev.run_chunk(params, sel, min(chunk_size, n))  # one shape per unit: one compile
+            dt = time.time() - t0
+            extra = {"head": unit.head, "guidance": unit.guidance}
+            recs = records(unit.batch, sel, metrics, extra)
+            write_chunk(c, recs)
+            steps = len(sel) * (unit.batch.max_steps + rollout_cfg(unit.batch.max_steps).wait_steps)
+            stats["trials"] += len(sel)
+            stats["control_steps"] += steps
+            stats["seconds"] += dt
+            if progress is not None:
+                progress(len(sel), dt)
+    return stats

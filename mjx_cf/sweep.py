@@ -1,0 +1,111 @@
+"""``python -m mjx_cf.sweep --omega 0.5:3.0``: LIBERO-CF with Counterfactual Action Guidance over a
+range of guidance scales, one compiled program per (head, guidance, bucket), chunked and resumable.
+
+A thin CLI: argument checks (`sweep_args`), the run (`evaluate.sweep`), the report (`metrics`).
+Nothing is written before every argument and checkpoint has been checked.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import jax
+
+from mjx_cf import sweep_args
+from mjx_cf.evaluate import sweep as sweep_lib
+from mjx_cf.evaluate.rollout import RolloutConfig
+from mjx_cf.metrics import io as metrics_io
+from mjx_cf.metrics import report as report_lib
+from mjx_cf.metrics import tables
+from mjx_cf.scenes.registry import list_suites
+
+# CPU-sized defaults: the README's command finishes in minutes with the bundled checkpoints.
+DEFAULT_SUITES = ("libero_cf_spatial", "libero_spatial")
+DEFAULT_TRIALS = 2
+DEFAULT_GUIDANCE = ("none", "va")
+
+
+def build_parser():
+    p = sweep_args.build_parser()
+    p.set_defaults(suite=list(DEFAULT_SUITES), trials=DEFAULT_TRIALS, guidance=list(DEFAULT_GUIDANCE))
+    p.add_argument("--replan", type=int, default=4, help="actions executed per chunk (default 4)")
+    p.add_argument("--wait-steps", type=int, default=10, help="initial no-op steps (default 10)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        sweep = sweep_args.validate_args(args, list_suites())
+        if args.replan < 1:
+            raise sweep_args.SweepArgError(f"--replan {args.replan} must be >= 1")
+        units = sweep_lib.plan(
+            sweep.suites, sweep.heads, sweep.guidance, sweep.omega, sweep.trials, sweep.chunk_size,
+            sweep.policy, sweep.prior,
+        )  # fmt: skip
+        for u in units:  # the chunk length must cover --replan
+            if u.cond.config.horizon < args.replan:
+                raise sweep_args.SweepArgError(
+                    f"--replan {args.replan} exceeds the policy's chunk length {u.cond.config.horizon}"
+                )
+    except (sweep_args.SweepArgError, sweep_lib.PolicyLoadError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    store = sweep_args.prepare_out_dir(sweep)
+    total_chunks = sum(u.num_chunks for u in units)
+    pending = set(store.pending_chunks(total_chunks))
+    device = metrics_io.describe_device()
+    print(
+        f"sweep: {len(units)} compiled units, {total_chunks} chunks ({len(pending)} to run), "
+        f"omega {list(sweep.omega)}, suites {list(sweep.suites)}, {sweep.trials} trials/task, "
+        f"device {jax.devices()[0].device_kind}"
+    )
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=sum(len(u.batch.task_index) for u in units), unit="trial", desc="trials")
+    bar.update(sum(len(u.batch.task_index) for u in units) - _pending_trials(units, pending, sweep.chunk_size))
+    t0 = time.time()
+
+    def progress(n, dt):
+        bar.update(n)
+        bar.set_postfix(trials_per_s=f"{n / max(dt, 1e-9):.1f}")
+
+    rcfg = lambda max_steps: RolloutConfig(max_steps=max_steps, wait_steps=args.wait_steps, replan=args.replan)  # noqa: E731
+    stats = sweep_lib.run(
+        units, pending, store.write_chunk, sweep.chunk_size, sweep.seed, rcfg,
+        flow_mode=sweep.flow_mode, schedule=sweep.schedule, progress=progress,
+    )  # fmt: skip
+    bar.close()
+    wall = time.time() - t0
+    records = store.read_records()
+    config = dict(sweep.config(), replan=args.replan, wait_steps=args.wait_steps, command=" ".join(sys.argv))
+    rep = report_lib.write_report(
+        records, sweep.out, config=config, seeds={"base_seed": sweep.seed, "trials": sweep.trials},
+        device=device,
+    )  # fmt: skip
+    tables.print_table(tables.cf_table(records))
+    if any(not tables.is_cf_suite(r["suite"]) for r in records):
+        tables.print_table(tables.in_domain_table(records))
+    sps = stats["control_steps"] / max(stats["seconds"], 1e-9)
+    print(
+        f"\n{len(records)} trials in {wall:.1f} s ({stats['compiles']} compiled units; "
+        f"{sps:,.0f} control steps/s incl. compile) on {device['summary']}; report: {rep.markdown}"
+    )
+    return 0
+
+
+def _pending_trials(units, pending, chunk_size) -> int:
+    n = 0
+    for u in units:
+        total = len(u.batch.task_index)
+        for c in range(u.first_chunk, u.first_chunk + u.num_chunks):
+            if c in pending:
+                k = c - u.first_chunk
+                n += min((k + 1) * chunk_size, total) - k * chunk_size
+    return n
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
