@@ -39,6 +39,9 @@ MAX_REGIONS = 24
 MAX_TARGETS = 2
 TIMESTEP = 0.005
 SUBSTEPS = 10  # 20 Hz control
+# MJX runs every candidate geom pair's narrowphase each step; ~170 box-box pairs per scene.
+# With this cap, per collision group only the nearest pairs (bounding spheres) are computed.
+MAX_GEOM_PAIRS = 24
 PARK_XY = (1.5, 1.5)  # absent objects rest here, far from everything
 
 _WORKSPACES = ("main_table", "floor", "kitchen_table", "living_room_table", "study_table", "table")
@@ -262,6 +265,7 @@ def build_scene(key: BucketKey) -> Scene:
     wct, wca = templates.ROLE_FILTER["world"]
     xml = f"""<mujoco model="{key.name}">
   <compiler angle="radian" autolimits="true"/>
+  <custom><numeric name="max_geom_pairs" data="{MAX_GEOM_PAIRS}"/></custom>
   <option timestep="{TIMESTEP}" integrator="implicitfast" cone="pyramidal" iterations="6" ls_iterations="8">
     <flag eulerdamp="disable"/>
   </option>
