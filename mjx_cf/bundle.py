@@ -47,6 +47,15 @@ class BundleConfig:
 
 PRESETS = {
     "default": BundleConfig(),
+    # CPU-sized (the checkpoints bundled when no GPU was available): minutes on 2 cores
+    "cpu": BundleConfig(
+        preset="tiny",
+        pretrain_steps=3000,
+        finetune_steps=1500,
+        lora_steps=500,
+        lora_rank=4,
+        data=demos.DataConfig(pretrain_tasks=96, pretrain_demos_per_task=2, lin_demos=10, batch=96, episode_steps=70),
+    ),
     # CI-sized: every stage runs, nothing is meant to be good
     "tiny": BundleConfig(
         preset="tiny",

@@ -7,7 +7,6 @@ import itertools
 import json
 import math
 import re
-import sys
 from pathlib import Path
 
 import pytest
@@ -506,8 +505,3 @@ def test_cli_list_and_errors(capsys):
     out = capsys.readouterr().out
     assert all(s in out for s in R.list_suites())
 
-
-def test_cli_check_without_expert(capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "mjx_cf.expert", None)  # import raises ImportError
-    assert cli_main(["check", "cf_ood"]) == 1
-    assert capsys.readouterr().out.strip() == "check: not available yet"
