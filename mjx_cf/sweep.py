@@ -21,8 +21,8 @@ from mjx_cf.metrics import tables
 from mjx_cf.scenes.registry import list_suites
 
 # CPU-sized defaults: the README's command finishes in minutes with the bundled checkpoints.
-DEFAULT_SUITES = ("libero_cf_spatial", "libero_spatial")
-DEFAULT_TRIALS = 2
+DEFAULT_SUITES = ("libero_cf_spatial",)
+DEFAULT_TRIALS = 1
 DEFAULT_GUIDANCE = ("none", "va")
 
 
