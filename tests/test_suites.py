@@ -8,7 +8,6 @@ The scripted expert's >= 90% check on every suite is `slow` (`pytest -m slow`).
 
 from __future__ import annotations
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -136,9 +135,8 @@ def rollouts():
             scene = C.build_scene(key)
             env = Env(scene)
             params = C.stack_params([C.task_params(scene, t, i) for i, t in enumerate(tasks)])
-            traces = []
+            traces = []  # chex.assert_max_traces keys on the code location: one counter per bucket
 
-            @chex.assert_max_traces(n=1)
             def run(params, ti):
                 traces.append(1)  # Python side effect: runs once per trace
                 task = jax.tree.map(lambda x: x[ti], params)
@@ -185,3 +183,33 @@ def test_expert_solves_every_task(suite):
     from mjx_cf.evaluate.check import check_tasks
 
     assert check_tasks(R.get_suite(suite), trials=4, seed=0, parity_states=50) == 0
+
+
+# ---------------------------------------------------------------------------------- expert helpers
+
+
+@pytest.mark.parametrize("period", [np.pi, 2 * np.pi])
+def test_yaw_targets_stay_in_the_gripper_range_and_are_stable(period):
+    from mjx_cf.expert.expert import YAW_LIMIT, _in_range
+
+    rng = np.random.default_rng(0)
+    yaws = rng.uniform(-YAW_LIMIT, YAW_LIMIT, 200)
+    targets = rng.uniform(-3 * np.pi, 3 * np.pi, 200)
+    d = np.asarray(jax.vmap(lambda y, t: _in_range(y, t - y, period))(yaws, targets))
+    reached = yaws + d
+    assert np.all(np.abs(reached) <= YAW_LIMIT + 1e-5)
+    # an equivalent of the target (modulo the period) unless the range's end clips it
+    err = np.abs((reached - targets + period / 2) % period - period / 2)
+    clipped = np.isclose(np.abs(reached), YAW_LIMIT, atol=1e-5)
+    assert np.all((err < 1e-4) | clipped)
+    # stable: after moving part of the way, the same target is kept
+    d2 = np.asarray(jax.vmap(lambda y, t: _in_range(y, t - y, period))(yaws + 0.3 * d, targets))
+    np.testing.assert_allclose(yaws + 0.3 * d + d2, reached, atol=1e-4)
+
+
+def test_footprint_fit_in_a_narrow_compartment():
+    from mjx_cf.expert.expert import _fits
+
+    book, slot = jnp.array([0.029, 0.11]), jnp.array([0.028, 0.062, 0.06])  # caddy compartment
+    assert bool(_fits(book, 0.0, slot)) and bool(_fits(book, np.pi, slot))
+    assert not bool(_fits(book, np.pi / 2, slot)) and not bool(_fits(book, np.pi / 4, slot))

@@ -18,7 +18,8 @@ Primitives:
             destination (a slot's top or a region; several subjects for one region get separate
             spots), rotate it to fit a narrow fixture region (a caddy compartment, the rack's
             cradle, the basket), lower it and release. Regions reached through a side opening (the
-            microwave) are entered horizontally, handle first out, and left the same way.
+            microwave) are entered horizontally, the grasped handle pointing out, and left the same
+            way.
             A flat object too wide to grasp (the plate) is pushed with closed fingers instead.
   open      drawer: hook the closed fingers behind the handle bar and pull it out.
   close     drawer: push the handle bar in; door: push its outer face along its arc.
@@ -41,7 +42,9 @@ from mjx_cf.grounding import predicates
 from mjx_cf.scenes import compile as sc_compile
 from mjx_cf.scenes import gripper, templates
 
-OP_ON, OP_IN, OP_OPEN, OP_CLOSE, OP_TURNON, OP_TURNOFF = (sc_compile.OPS.index(o) for o in sc_compile.OPS[1:])
+OP_ON, OP_IN, OP_OPEN, OP_CLOSE, OP_TURNON, OP_TURNOFF = (
+    sc_compile.OPS.index(o) for o in sc_compile.OPS[1:]
+)
 KIND_SLIDE, KIND_DOOR, KIND_KNOB = (templates.ART_KINDS.index(k) for k in ("slide", "door", "knob"))
 
 HOVER = 0.07  # metres above the grasp point while approaching
@@ -82,15 +85,22 @@ class _Static:
     art_depth: np.ndarray  # f32[NA]
     art_gap: np.ndarray  # f32[NA]
     art_clear: np.ndarray  # f32[NA]
+    overhangs: tuple[tuple[int, tuple[float, ...]], ...]  # (articulation, footprint) of drawers
 
 
 @functools.cache
 def _static(scene: sc_compile.Scene) -> _Static:
     S = scene.num_slots
     base = np.array([g[0] for g in scene.slot_geoms], np.int32).reshape(S)
-    is_cont = np.array([t in ("open_container", "basket") for t in scene.slot_templates], bool).reshape(S)
+    is_cont = np.array(
+        [t in ("open_container", "basket") for t in scene.slot_templates], bool
+    ).reshape(S)
     handle = np.array(
-        [-1 if c else g[templates.HANDLE_GEOM] for c, g in zip(is_cont, scene.slot_geoms, strict=True)], np.int32
+        [
+            -1 if c else g[templates.HANDLE_GEOM]
+            for c, g in zip(is_cont, scene.slot_geoms, strict=True)
+        ],
+        np.int32,
     ).reshape(S)
     R = sc_compile.MAX_REGIONS
     entry = np.zeros((R, 3), np.float32)
@@ -127,6 +137,7 @@ def _static(scene: sc_compile.Scene) -> _Static:
         art_depth=col(lambda a: a.depth, 0),
         art_gap=col(lambda a: a.gap, 0),
         art_clear=col(lambda a: a.clearance, 0),
+        overhangs=tuple((i, a.footprint) for i, a in enumerate(arts) if a.footprint is not None),
     )
 
 
@@ -202,7 +213,25 @@ def _top_near(env: Env, state: State, xy, radius, exclude=-1):
     task = state.task
     pos = state.data.xpos[jnp.asarray(sc.slot_body)]
     reach = radius + jnp.max(task.size[:, :2], axis=1) / 2
-    near = task.present & (jnp.linalg.norm(pos[:, :2] - xy, axis=1) < reach) & (jnp.arange(sc.num_slots) != exclude)
+    near = (
+        task.present
+        & (jnp.linalg.norm(pos[:, :2] - xy, axis=1) < reach)
+        & (jnp.arange(sc.num_slots) != exclude)
+    )
+    return jnp.max(jnp.where(near, pos[:, 2] + task.size[:, 2] / 2, 0.0))
+
+
+def _top_along(env: Env, state: State, a_xy, b_xy, radius, exclude):
+    """Highest top of the present objects (but `exclude`) near the segment a_xy -> b_xy: what a
+    carried object must clear on its way."""
+    sc = env.scene
+    task = state.task
+    pos = state.data.xpos[jnp.asarray(sc.slot_body)]
+    ab = b_xy - a_xy
+    t = jnp.clip((pos[:, :2] - a_xy) @ ab / jnp.maximum(ab @ ab, 1e-9), 0.0, 1.0)
+    dist = jnp.linalg.norm(pos[:, :2] - (a_xy + t[:, None] * ab), axis=1)
+    reach = radius + jnp.max(task.size[:, :2], axis=1) / 2
+    near = task.present & (dist < reach) & (jnp.arange(sc.num_slots) != exclude)
     return jnp.max(jnp.where(near, pos[:, 2] + task.size[:, 2] / 2, 0.0))
 
 
@@ -237,7 +266,11 @@ def _grasp_pose(env: Env, state: State, st: _Static, s):
     wall = p + mat @ jnp.stack([-(size[0] / 2 - t / 2), 0.0, 0.0])
     # handle: a point 2 cm out along it from its root, fingers closing across it
     along_x = jnp.abs(h_pos[0]) >= jnp.abs(h_pos[1])
-    u = jnp.where(along_x, jnp.stack([jnp.sign(h_pos[0]), 0.0, 0.0]), jnp.stack([0.0, jnp.sign(h_pos[1]), 0.0]))
+    u = jnp.where(
+        along_x,
+        jnp.stack([jnp.sign(h_pos[0]), 0.0, 0.0]),
+        jnp.stack([0.0, jnp.sign(h_pos[1]), 0.0]),
+    )
     h_len = 2 * jnp.where(along_x, h_half[0], h_half[1])
     root = h_pos - u * h_len / 2
     hp = p + mat @ (root + u * jnp.minimum(0.02, h_len / 2))
@@ -291,14 +324,20 @@ def _destination(env: Env, state: State, st: _Static, k, row):
     is_in = task.pred_op[row, k] == OP_IN
     surface_r = jnp.where(is_in, c[2] - half[2], c[2])
     clear = jnp.asarray(st.region_clear)[tr]
-    rim_r = jnp.where(jnp.isnan(clear), jnp.where(is_in, c[2] + half[2], c[2]), d.xpos[rb, 2] + jnp.nan_to_num(clear))
+    rim_r = jnp.where(
+        jnp.isnan(clear),
+        jnp.where(is_in, c[2] + half[2], c[2]),
+        d.xpos[rb, 2] + jnp.nan_to_num(clear),
+    )
     entry_l = jnp.asarray(st.region_entry)[tr]
     entry = (t_slot < 0) & (jnp.linalg.norm(entry_l) > 0.5)
     out = rmat @ entry_l
 
     # several subjects for one region: spots along its shorter horizontal axis
     ops = task.pred_op[row]
-    same = (t_slot < 0) & ((ops == OP_ON) | (ops == OP_IN)) & (task.pred_target_region[row] == t_reg)
+    same = (
+        (t_slot < 0) & ((ops == OP_ON) | (ops == OP_IN)) & (task.pred_target_region[row] == t_reg)
+    )
     n = jnp.sum(same)
     idx = jnp.sum(same & (jnp.arange(P) < k))
     subj_all = jnp.clip(task.pred_subj[row], 0)
@@ -308,6 +347,15 @@ def _destination(env: Env, state: State, st: _Static, k, row):
     off = (idx - (n - 1) / 2) * spacing
     off_local = jnp.where(axis_x, jnp.stack([off, 0.0, 0.0]), jnp.stack([0.0, off, 0.0]))
     spot = c + rmat @ off_local
+    # into a drawer: against its front wall, clear of the drawer handles above its back part
+    gate = jnp.asarray(st.region_gate)[tr]
+    fwd = jnp.where((gate >= 0) & ~entry, 1.0, 0.0)
+    g_body = jnp.asarray(env.scene.art_body)[jnp.clip(gate, 0)] if len(env.scene.art_names) else rb
+    g_out = d.xmat[g_body] @ jnp.asarray(st.art_normal)[jnp.clip(gate, 0)]
+    half_out = jnp.abs(rmat.T @ g_out) @ half
+    spot = spot + fwd * g_out * jnp.maximum(
+        half_out - jnp.max(_footprint(task, st, s)) / 2 - 0.008, 0.0
+    )
 
     # orientation: fit narrow fixture / basket regions; several subjects: short axis along the spots
     _, smat = _slot_pose(env, state, s)
@@ -318,7 +366,11 @@ def _destination(env: Env, state: State, st: _Static, k, row):
     short_x = fp[0] <= fp[1]
     theta_multi = jnp.where(axis_x == short_x, 0.0, jnp.pi / 2)
     theta_single = jnp.where(
-        _fits(fp, rel, half), rel, jnp.where(_fits(fp, 0.0, half), 0.0, jnp.where(_fits(fp, jnp.pi / 2, half), jnp.pi / 2, rel))
+        _fits(fp, rel, half),
+        rel,
+        jnp.where(
+            _fits(fp, 0.0, half), 0.0, jnp.where(_fits(fp, jnp.pi / 2, half), jnp.pi / 2, rel)
+        ),
     )
     theta = jnp.where(n > 1, theta_multi, theta_single)
     control = (t_slot < 0) & (rb != 0)
@@ -334,15 +386,29 @@ def _destination(env: Env, state: State, st: _Static, k, row):
     along_x = jnp.abs(h_pos[0]) >= jnp.abs(h_pos[1])
     off0 = jnp.where(along_x, jnp.pi / 2, 0.0)  # gripper yaw minus subject yaw for a handle grasp
     final = jnp.arctan2(out[1], out[0]) - jnp.arctan2(h_pos[1], h_pos[0])  # subject yaw when placed
-    off = jnp.where(jnp.abs(_wrap_turn(final + off0)) <= jnp.abs(_wrap_turn(final + off0 + jnp.pi)), off0, off0 + jnp.pi)
+    off = jnp.where(
+        jnp.abs(_wrap_turn(final + off0)) <= jnp.abs(_wrap_turn(final + off0 + jnp.pi)),
+        off0,
+        off0 + jnp.pi,
+    )
     oriented = entry & has_handle
 
     xy = jnp.where(t_slot >= 0, slot_xy, spot[:2])
     surface = jnp.where(t_slot >= 0, slot_top, surface_r)
     rim = jnp.where(t_slot >= 0, slot_top, rim_r)
     return dict(
-        xy=xy, surface=surface, rim=rim, dpsi=dpsi, entry=entry, out=out, half=half, center=c, rmat=rmat,
-        oriented=oriented, grasp_yaw=yaw_s + off,
+        xy=xy,
+        surface=surface,
+        rim=rim,
+        dpsi=dpsi,
+        entry=entry,
+        out=out,
+        half=half,
+        center=c,
+        rmat=rmat,
+        oriented=oriented,
+        grasp_yaw=yaw_s + off,
+        in_slot=(t_slot < 0) & is_in & jnp.any(jnp.asarray(env.scene.slot_body) == rb),
     )
 
 
@@ -352,7 +418,9 @@ def _pick(env: Env, state: State, st: _Static, s, dst):
     ee, yaw = qg[:3], qg[3]
     g, g_yaw, fine, top_s = _grasp_pose(env, state, st, s)
     # an oriented placement fixes which of the jaw's two grasps to take: target that yaw exactly
-    g_yaw = jnp.where(dst["oriented"], yaw + _in_range(yaw, _wrap_turn(dst["grasp_yaw"] - yaw), 2 * jnp.pi), g_yaw)
+    g_yaw = jnp.where(
+        dst["oriented"], yaw + _in_range(yaw, _wrap_turn(dst["grasp_yaw"] - yaw), 2 * jnp.pi), g_yaw
+    )
     opening = (qg[4] + qg[5]) / (2 * gripper.FINGER_OPEN)
     tol = jnp.where(fine, XY_TOL_FINE, XY_TOL)
     safe = jnp.maximum(jnp.maximum(g[2] + HOVER, top_s + 0.03), _clear_z(env, state))
@@ -380,7 +448,8 @@ def _carry(env: Env, state: State, st: _Static, k, row):
     yaw_ok = jnp.abs(dpsi) < 0.06
 
     # ---- from above
-    others = jnp.maximum(_top_near(env, state, dst["xy"], 0.08, s), _top_near(env, state, p_s[:2], 0.03, s))
+    reach = jnp.max(task.size[s, :2]) / 2
+    others = _top_along(env, state, p_s[:2], dst["xy"], reach + 0.02, s)
     travel = jnp.maximum(jnp.maximum(dst["rim"], dst["surface"]), others) + TRAVEL_CLEARANCE
     goal_xy = dst["xy"] + off_xy
     far = (jnp.linalg.norm(ee[:2] - goal_xy) > XY_TOL) | ~yaw_ok
@@ -390,9 +459,28 @@ def _carry(env: Env, state: State, st: _Static, k, row):
     carry = jnp.concatenate([goal_xy, (ee[2] + travel - bottom)[None]])
     lower = jnp.concatenate([goal_xy, (ee[2] - (bottom - dst["surface"]) + 0.004)[None]])
     target = jnp.where(need_lift[None], lift, jnp.where(far[None], carry, lower))
-    release = ~far & (bottom - dst["surface"] < RELEASE_GAP)
+    # into a basket, let go once the fingers reach its rim (they hold the subject outside it)
+    at_rim = dst["in_slot"] & (ee[2] - gripper.FINGER_TIP_BELOW_GRIP < dst["rim"] + 0.01)
+    release = ~far & ((bottom - dst["surface"] < RELEASE_GAP) | at_rim)
     dyaw = jnp.where(lifted, dpsi, 0.0)
     a_top = _act(ee, target, dyaw, jnp.where(release, OPEN_CMD, CLOSE_CMD), CARRY_SPEED)
+    # lifting from under an open drawer: slide out along its opening direction first
+    fp = _footprint(task, st, s)
+    r = jnp.linalg.norm(fp) / 2
+    for a, (x0, y0, x1, y1, z0) in st.overhangs:
+        body = jnp.asarray(env.scene.art_body)[a]
+        dmat = state.data.xmat[body]
+        loc = dmat.T @ (p_s - state.data.xpos[body])
+        under = (
+            (loc[0] > x0 - r)
+            & (loc[0] < x1 + r)
+            & (loc[1] > y0 - r)
+            & (loc[1] < y1 + r)
+            & (p_s[2] + h / 2 < z0 + 0.01)
+        )
+        slide = dmat @ jnp.stack([0.0, y0 - r - 0.02 - loc[1], 0.0])
+        a_out = _act(ee, ee + slide.at[2].set(0.005), 0.0, CLOSE_CMD, CARRY_SPEED)
+        a_top = jnp.where(need_lift & under, a_out, a_top)
 
     # ---- through a side opening (outward direction `out`)
     out = dst["out"]
@@ -409,14 +497,17 @@ def _carry(env: Env, state: State, st: _Static, k, row):
     )
     staging = half_out + 0.04 + reach
     entry_bottom = floor + 0.012
-    e_travel = entry_bottom + 0.05
+    stage_c = c[:2] + out[:2] * staging
+    e_travel = (
+        jnp.maximum(entry_bottom, _top_along(env, state, p_s[:2], stage_c, reach + 0.02, s)) + 0.05
+    )
     at_lat = jnp.abs(d_lat) < 0.008
     low_enough = bottom < entry_bottom + 0.015
     corridor = at_lat & yaw_ok & low_enough & (d_out < staging + 0.01)
     inside = corridor & (jnp.abs(d_out) < 0.008)
     at_staging = at_lat & yaw_ok & (jnp.abs(d_out - staging) < 0.008)
     e_lifted = bottom > e_travel - 0.02
-    stage_xy = c[:2] + out[:2] * staging + off_xy
+    stage_xy = stage_c + off_xy
     e_dyaw = jnp.where(e_lifted, dpsi, 0.0)
     t_in = jnp.concatenate([c[:2] + grip_off[:2], ee[2:3]])
     t_down = jnp.concatenate([stage_xy, (ee[2] - (bottom - entry_bottom))[None]])
@@ -425,11 +516,24 @@ def _carry(env: Env, state: State, st: _Static, k, row):
     t_lift = jnp.concatenate([ee[:2], (ee[2] + e_travel - bottom + 0.005)[None]])
     stage_far = jnp.linalg.norm(ee[:2] - stage_xy) > XY_TOL
     e_target = jnp.where(
-        inside[None], t_lower,
-        jnp.where(corridor[None], t_in, jnp.where(at_staging[None], t_down, jnp.where((stage_far & ~e_lifted)[None], t_lift, t_go))),
+        inside[None],
+        t_lower,
+        jnp.where(
+            corridor[None],
+            t_in,
+            jnp.where(
+                at_staging[None], t_down, jnp.where((stage_far & ~e_lifted)[None], t_lift, t_go)
+            ),
+        ),
     )
     e_release = inside & (bottom - floor < RELEASE_GAP)
-    a_side = _act(ee, e_target, jnp.where(corridor | at_staging, 0.0, e_dyaw), jnp.where(e_release, OPEN_CMD, CLOSE_CMD), 0.6)
+    a_side = _act(
+        ee,
+        e_target,
+        jnp.where(corridor | at_staging, 0.0, e_dyaw),
+        jnp.where(e_release, OPEN_CMD, CLOSE_CMD),
+        0.6,
+    )
     return jnp.where(dst["entry"], a_side, a_top)
 
 
@@ -452,10 +556,25 @@ def _push(env: Env, state: State, st: _Static, k, row):
     push_yaw = jnp.arctan2(dirn[1], dirn[0]) + jnp.pi / 2  # closed fingers' narrow side leads
     rel = ee[:2] - p[:2]
     along, side = rel @ dirn, rel @ perp
-    behind = (along < -half_along) & (along > -(back + 0.03)) & (jnp.abs(side) < 0.02) & (jnp.abs(ee[2] - push_z) < 0.012)
+    behind = (
+        (along < -half_along)
+        & (along > -(back + 0.03))
+        & (jnp.abs(side) < 0.02)
+        & (jnp.abs(ee[2] - push_z) < 0.012)
+    )
     pushing = jnp.concatenate([ee[:2] + dirn * 0.015 - perp * side, push_z[None]])
-    a_push = _act(ee, pushing, _in_range(yaw, _wrap_half_turn(push_yaw - yaw), jnp.pi), CLOSE_CMD, 0.3)
-    a_go, _ = _approach(ee, yaw, pre, push_yaw, jnp.maximum(p[2] + 0.06, _clear_z(env, state)), XY_TOL_FINE, CLOSE_CMD)
+    a_push = _act(
+        ee, pushing, _in_range(yaw, _wrap_half_turn(push_yaw - yaw), jnp.pi), CLOSE_CMD, 0.3
+    )
+    a_go, _ = _approach(
+        ee,
+        yaw,
+        pre,
+        push_yaw,
+        jnp.maximum(p[2] + 0.06, _clear_z(env, state)),
+        XY_TOL_FINE,
+        CLOSE_CMD,
+    )
     return jnp.where(behind, a_push, a_go)
 
 
@@ -477,14 +596,21 @@ def _articulate(env: Env, state: State, st: _Static, a, want_open, turn_on):
     gap = jnp.asarray(st.art_gap)[a]
     safe = jnp.maximum(jnp.asarray(st.art_clear)[a], _clear_z(env, state))
     kind = jnp.asarray(st.art_kind)[a]
-    lat_yaw = jnp.arctan2(lat[1], lat[0])  # closing axis along the handle bar: narrow side faces `out`
+    # the closing axis along the handle bar: the closed fingers' narrow side faces `out`
+    lat_yaw = jnp.arctan2(lat[1], lat[0])
     rel = ee - h
     n, lt, dz = rel @ out, rel @ lat, rel[2]
 
     # drawer, open: hook the closed fingers into the gap behind the bar, pull outwards
     hook = h - out * (depth + gap / 2)
     hooked = (n < -depth) & (n > -(depth + gap)) & (jnp.abs(lt) < 0.035) & (jnp.abs(dz) < 0.015)
-    a_pull = _act(ee, jnp.concatenate([ee[:2], h[2:3]]) + out * PULL_STEP * 2 - lat * lt, _in_range(yaw, _wrap_half_turn(lat_yaw - yaw), jnp.pi), CLOSE_CMD, 0.4)
+    a_pull = _act(
+        ee,
+        jnp.concatenate([ee[:2], h[2:3]]) + out * PULL_STEP * 2 - lat * lt,
+        _in_range(yaw, _wrap_half_turn(lat_yaw - yaw), jnp.pi),
+        CLOSE_CMD,
+        0.4,
+    )
     a_hook, _ = _approach(ee, yaw, hook, lat_yaw, safe, XY_TOL_FINE, CLOSE_CMD)
     a_slide_open = jnp.where(hooked, a_pull, a_hook)
 
@@ -492,7 +618,13 @@ def _articulate(env: Env, state: State, st: _Static, a, want_open, turn_on):
     contact = depth + FINGER_BLOCK_HALF
     pre = h + out * (contact + 0.03)
     on_face = (n > depth) & (n < contact + 0.05) & (jnp.abs(lt) < 0.05) & (jnp.abs(dz) < 0.015)
-    a_press = _act(ee, jnp.concatenate([ee[:2], h[2:3]]) - out * PULL_STEP * 2 - lat * lt, _in_range(yaw, _wrap_half_turn(lat_yaw - yaw), jnp.pi), CLOSE_CMD, 0.4)
+    a_press = _act(
+        ee,
+        jnp.concatenate([ee[:2], h[2:3]]) - out * PULL_STEP * 2 - lat * lt,
+        _in_range(yaw, _wrap_half_turn(lat_yaw - yaw), jnp.pi),
+        CLOSE_CMD,
+        0.4,
+    )
     a_pre, _ = _approach(ee, yaw, pre, lat_yaw, safe, XY_TOL_FINE, CLOSE_CMD)
     a_close = jnp.where(on_face, a_press, a_pre)
 
@@ -505,14 +637,17 @@ def _articulate(env: Env, state: State, st: _Static, a, want_open, turn_on):
     above = jnp.concatenate([h[:2], jnp.maximum(safe, h[2])[None]])
     low = ee[2] < above[2] - 0.02
     far = jnp.linalg.norm(ee[:2] - h[:2]) > 0.02
-    goal = jnp.where(aligned[None], h, jnp.where((low & far)[None], jnp.concatenate([ee[:2], above[2:3]]), above))
+    goal = jnp.where(
+        aligned[None], h, jnp.where((low & far)[None], jnp.concatenate([ee[:2], above[2:3]]), above)
+    )
     at = aligned & (jnp.abs(ee[2] - h[2]) < 0.006)
     a_reach = _act(ee, goal, dyaw, KNOB_GRIP)
     a_grab = _act(ee, h, 0.0, CLOSE_CMD)
     a_turn = _act(ee, h, jnp.where(turn_on, KNOB_YAW_STEP, -KNOB_YAW_STEP), CLOSE_CMD)
     a_knob = jnp.where(grasped, a_turn, jnp.where(at, a_grab, a_reach))
 
-    a_open = jnp.where(kind == KIND_SLIDE, a_slide_open, a_close)  # doors are not opened (no task asks)
+    # doors are not opened (no task asks for it; LIBERO's door handle leaves no room to hook)
+    a_open = jnp.where(kind == KIND_SLIDE, a_slide_open, a_close)
     a_art = jnp.where(want_open, a_open, a_close)
     return jnp.where(kind == KIND_KNOB, a_knob, a_art)
 
@@ -610,7 +745,11 @@ def _exit(env: Env, state: State, st: _Static, i: int):
     half = task.region_half[i]
     loc = rmat.T @ (ee - (d.xpos[rb] + rmat @ task.region_center[i]))
     lateral = jnp.abs(loc) * (1.0 - jnp.abs(entry))
-    inside = jnp.all(lateral <= half + 0.01) & (loc @ entry <= jnp.abs(entry) @ half + 0.015) & (loc @ entry >= -(jnp.abs(entry) @ half) - 0.03)
+    inside = (
+        jnp.all(lateral <= half + 0.01)
+        & (loc @ entry <= jnp.abs(entry) @ half + 0.015)
+        & (loc @ entry >= -(jnp.abs(entry) @ half) - 0.03)
+    )
     return inside, _act(ee, ee + (rmat @ entry) * 0.05, 0.0, OPEN_CMD, 0.6)
 
 

@@ -45,6 +45,10 @@ def host_model(scene: Scene, task: TaskParams) -> mujoco.MjModel:
     m.body_inertia[:] = np.asarray(task.body_inertia)
     m.body_pos[:] = np.asarray(task.body_pos)
     m.body_quat[:] = np.asarray(task.body_quat)
+    # C MuJoCo's midphase culls geom pairs with bounding volumes (bvh_aabb) computed when the model
+    # was compiled, i.e. for the bucket's nominal geometry: a task's larger object (a mug in a slot
+    # compiled for a cookie box) would lose its contacts. MJX has no midphase.
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     return m
 
 

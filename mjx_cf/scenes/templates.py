@@ -91,11 +91,15 @@ HANDLES: dict[str, Handle] = {
     # LIBERO's moka pot: handle on +y, spout on -y; the octagonal body is 8.1 cm across.
     "moka_pot": Handle(axis=1, sign=1.0, length=0.04, thickness=0.013, height=0.4, z=0.15),
     # LIBERO's frying pan: 18 cm dish at the origin, a long handle on +x near the rim height.
-    "chefmate_8_frypan": Handle(axis=0, sign=1.0, length=0.16, thickness=0.025, height=0.35, z=0.3, round_body=True),
+    "chefmate_8_frypan": Handle(
+        axis=0, sign=1.0, length=0.16, thickness=0.025, height=0.35, z=0.3, round_body=True
+    ),
 }
 
 
-def object_geoms(template: str, size, handle: Handle | None = None) -> list[tuple[str, np.ndarray, np.ndarray]]:
+def object_geoms(
+    template: str, size, handle: Handle | None = None
+) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """Box geoms of an object template.
 
     Args:
@@ -114,7 +118,10 @@ def object_geoms(template: str, size, handle: Handle | None = None) -> list[tupl
             # off the body origin: MuJoCo skips the transform of a geom compiled in its body's frame
             # (geom_sameframe), which would pin a per-task handle offset to the origin
             tiny = np.full(3, NO_HANDLE_HALF)
-            return [("base", np.array([sx, sy, sz]) / 2, np.zeros(3)), ("wall", tiny, np.array([0.0, 0.0, 1e-3]))]
+            return [
+                ("base", np.array([sx, sy, sz]) / 2, np.zeros(3)),
+                ("wall", tiny, np.array([0.0, 0.0, 1e-3])),
+            ]
         a, b = handle.axis, 1 - handle.axis
         ext = np.array([sx, sy])
         body = ext.copy()
@@ -140,7 +147,11 @@ def object_geoms(template: str, size, handle: Handle | None = None) -> list[tupl
             ("base", np.array([sx / 2, sy / 2, tb / 2]), np.array([0, 0, -sz / 2 + tb / 2])),
             (wall_role, np.array([t / 2, sy / 2, hz]), np.array([-(sx / 2 - t / 2), 0, tb / 2])),
             (wall_role, np.array([t / 2, sy / 2, hz]), np.array([sx / 2 - t / 2, 0, tb / 2])),
-            (wall_role, np.array([sx / 2 - t, t / 2, hz]), np.array([0, -(sy / 2 - t / 2), tb / 2])),
+            (
+                wall_role,
+                np.array([sx / 2 - t, t / 2, hz]),
+                np.array([0, -(sy / 2 - t / 2), tb / 2]),
+            ),
             (wall_role, np.array([sx / 2 - t, t / 2, hz]), np.array([0, sy / 2 - t / 2, tb / 2])),
         ]
     raise ValueError(f"unknown object template {template!r}; known: {OBJECT_TEMPLATES}")
@@ -194,10 +205,13 @@ class Articulation:
         (slide), a point on the door's outer face (door), the knob bar centre (knob).
       normal: outward unit vector (moving body frame): from the drawer front / door face towards
         the robot's side of it.
-      lateral: the handle bar's long axis (moving body frame); the fingers close along it.
+      lateral: the handle bar's long axis (moving body frame): closed fingers pushing or hooking
+        (slide, door) line up with it; on a knob the fingers close across it, along `normal`.
       depth: half thickness of the handle bar along `normal` (0 for a door: `handle` is on the face).
       gap: free space behind the handle bar, along `normal` (the closed fingers hook in there).
       clearance: fixture height (its frame) to hover above while approaching.
+      footprint: (x0, y0, x1, y1, z0) box of the moving part (moving body frame) and its bottom: an
+        open drawer overhangs what stands below it, which must slide out before it is lifted.
     """
 
     name: str
@@ -212,6 +226,7 @@ class Articulation:
     depth: float = 0.0
     gap: float = 0.0
     clearance: float = 0.3
+    footprint: tuple[float, float, float, float, float] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,7 +250,9 @@ def _box(name, pos, half, role="world", rgba=(0.6, 0.45, 0.3, 1)):
 
 def _body(name, children, pos=(0.0, 0.0, 0.0), joint="", mass=0.5):
     p = " ".join(f"{v:.5f}" for v in pos)
-    inertial = f'<inertial pos="0 0 0" mass="{mass}" diaginertia="0.002 0.002 0.002"/>' if joint else ""
+    inertial = (
+        f'<inertial pos="0 0 0" mass="{mass}" diaginertia="0.002 0.002 0.002"/>' if joint else ""
+    )
     return f'<body name="{name}" pos="{p}">{joint}{inertial}{"".join(children)}</body>'
 
 
@@ -243,10 +260,12 @@ HANDLE_RGBA = (0.3, 0.3, 0.3, 1.0)
 # LIBERO's cabinet asset (wooden and white cabinets share one XML): three drawers sliding along
 # local -y by up to 16 cm; open >= 14 cm, closed <= 0.5 cm in LIBERO.
 CABINET_DEPTH = 0.2
-CABINET_LEVELS = (("bottom", 0.0128), ("middle", 0.0814), ("top", 0.1511))  # drawer bottom z (H = 0.2184)
+# drawer bottom heights of LIBERO's cabinet (height 0.2184), scaled with the category's height
+CABINET_LEVELS = (("bottom", 0.0128), ("middle", 0.0814), ("top", 0.1511))
 DRAWER_TRAVEL = 0.16
 DRAWER_WALL = 0.062
-HANDLE_STANDOFF = 0.04  # handle bar centre in front of the drawer front
+# handle bar centre in front of the drawer front: the closed fingers hook in behind it
+HANDLE_STANDOFF = 0.036
 HANDLE_HALF = (0.045, 0.006, 0.008)
 
 
@@ -262,8 +281,18 @@ def _cabinet(name, size, rgba) -> FixtureBuild:
     front = y0 - d / 2
     parts = [
         _box(f"{name}_lid", (0, y0, h - lid / 2), (w / 2, d / 2, lid / 2), rgba=rgba),
-        _box(f"{name}_side_l", (-(w / 2 - 0.005), y0, (h - lid) / 2), (0.005, d / 2, (h - lid) / 2), rgba=rgba),
-        _box(f"{name}_side_r", (w / 2 - 0.005, y0, (h - lid) / 2), (0.005, d / 2, (h - lid) / 2), rgba=rgba),
+        _box(
+            f"{name}_side_l",
+            (-(w / 2 - 0.005), y0, (h - lid) / 2),
+            (0.005, d / 2, (h - lid) / 2),
+            rgba=rgba,
+        ),
+        _box(
+            f"{name}_side_r",
+            (w / 2 - 0.005, y0, (h - lid) / 2),
+            (0.005, d / 2, (h - lid) / 2),
+            rgba=rgba,
+        ),
     ]
     regions, arts, bodies = [], [], [name]
     scale = h / 0.2184
@@ -274,9 +303,24 @@ def _cabinet(name, size, rgba) -> FixtureBuild:
         zc = b + DRAWER_WALL / 2
         handle_y = front - HANDLE_STANDOFF
         geoms = [
-            _box(f"{name}_{level}_bottom", (0, y0 - 0.012, b + 0.004), (wi, d / 2 - 0.014, 0.004), rgba=rgba),
-            _box(f"{name}_{level}_front", (0, front + 0.005, zc), (w / 2 - 0.012, 0.005, DRAWER_WALL / 2), rgba=rgba),
-            _box(f"{name}_{level}_back", (0, y0 + d / 2 - 0.032, zc), (wi, 0.003, DRAWER_WALL / 2 - 0.004), rgba=rgba),
+            _box(
+                f"{name}_{level}_bottom",
+                (0, y0 - 0.012, b + 0.004),
+                (wi, d / 2 - 0.014, 0.004),
+                rgba=rgba,
+            ),
+            _box(
+                f"{name}_{level}_front",
+                (0, front + 0.005, zc),
+                (w / 2 - 0.012, 0.005, DRAWER_WALL / 2),
+                rgba=rgba,
+            ),
+            _box(
+                f"{name}_{level}_back",
+                (0, y0 + d / 2 - 0.032, zc),
+                (wi, 0.003, DRAWER_WALL / 2 - 0.004),
+                rgba=rgba,
+            ),
             _box(f"{name}_{level}_handle", (0, handle_y, zc), HANDLE_HALF, rgba=HANDLE_RGBA),
         ]
         joint = (
@@ -287,17 +331,29 @@ def _cabinet(name, size, rgba) -> FixtureBuild:
         inner_lo, inner_hi = front + 0.01, y0 + d / 2 - 0.035
         regions.append(
             Region(
-                f"{name}_{level}_region", body,
+                f"{name}_{level}_region",
+                body,
                 (0.0, (inner_lo + inner_hi) / 2, b + 0.008 + 0.03),
                 (wi - 0.007, (inner_hi - inner_lo) / 2, 0.03),
-                gate=f"{name}_{level}_region", clearance=b + DRAWER_WALL,
+                gate=f"{name}_{level}_region",
+                clearance=b + DRAWER_WALL,
             )
         )
         arts.append(
             Articulation(
-                f"{name}_{level}_region", f"{name}_{level}_slide", body, 0.0, DRAWER_TRAVEL, kind="slide",
-                handle=(0.0, handle_y, zc), normal=(0.0, -1.0, 0.0), lateral=(1.0, 0.0, 0.0),
-                depth=HANDLE_HALF[1], gap=HANDLE_STANDOFF - HANDLE_HALF[1], clearance=h + 0.04,
+                f"{name}_{level}_region",
+                f"{name}_{level}_slide",
+                body,
+                0.0,
+                DRAWER_TRAVEL,
+                kind="slide",
+                handle=(0.0, handle_y, zc),
+                normal=(0.0, -1.0, 0.0),
+                lateral=(1.0, 0.0, 0.0),
+                depth=HANDLE_HALF[1],
+                gap=HANDLE_STANDOFF - HANDLE_HALF[1],
+                clearance=h + 0.04,
+                footprint=(-(w / 2 - 0.012), front, w / 2 - 0.012, y0 + d / 2 - 0.029, b),
             )
         )
         bodies.append(body)
@@ -323,7 +379,12 @@ def _microwave(name, rgba) -> FixtureBuild:
     parts = [_box(f"{name}_b{i}", p, hs, rgba=rgba) for i, (p, hs) in enumerate(body)]
     door_body = f"{name}_door"
     door = [
-        _box(f"{name}_door_panel", (0.1295, -0.013, 0.096), (0.1295, 0.012, 0.0925), rgba=(0.2, 0.2, 0.22, 1)),
+        _box(
+            f"{name}_door_panel",
+            (0.1295, -0.013, 0.096),
+            (0.1295, 0.012, 0.0925),
+            rgba=(0.2, 0.2, 0.22, 1),
+        ),
         _box(f"{name}_door_handle", (0.2375, -0.054, 0.096), (0.01, 0.01, 0.065), rgba=HANDLE_RGBA),
     ]
     joint = f'<joint name="{name}_hinge" type="hinge" axis="0 0 -1" range="0 2.094" damping="0.5" armature="0.01"/>'
@@ -331,15 +392,27 @@ def _microwave(name, rgba) -> FixtureBuild:
     top = 0.187
     regions = (
         Region(
-            f"{name}_heating_region", name, (-0.04, -0.004, 0.096), (0.1, 0.08, 0.072),
-            entry=(0.0, -1.0, 0.0), gate=name,
+            f"{name}_heating_region",
+            name,
+            (-0.04, -0.004, 0.096),
+            (0.1, 0.08, 0.072),
+            entry=(0.0, -1.0, 0.0),
+            gate=name,
         ),
         Region(f"{name}_top_side", name, (-0.04, 0.005, top), (0.12, 0.08, 0.02)),
     )
     arts = (
         Articulation(
-            name, f"{name}_hinge", door_body, 0.0, 2.094, kind="door",
-            handle=(0.2, -0.025, 0.096), normal=(0.0, -1.0, 0.0), lateral=(1.0, 0.0, 0.0), clearance=top + 0.05,
+            name,
+            f"{name}_hinge",
+            door_body,
+            0.0,
+            2.094,
+            kind="door",
+            handle=(0.2, -0.025, 0.096),
+            normal=(0.0, -1.0, 0.0),
+            lateral=(1.0, 0.0, 0.0),
+            clearance=top + 0.05,
         ),
     )
     return FixtureBuild(_body(name, parts), regions, arts, (name, door_body))
@@ -358,13 +431,27 @@ def _stove(name, rgba) -> FixtureBuild:
     bar = (0.006, 0.025, 0.0175)
     joint = f'<joint name="{name}_knob_hinge" type="hinge" axis="0 0 1" range="0 1.0" damping="0.3" armature="0.002"/>'
     parts.append(
-        _body(knob_body, [_box(f"{name}_knob_bar", (0, 0, bar[2]), bar, rgba=(0.1, 0.1, 0.1, 1))], pos=(0, 0, top), joint=joint, mass=0.05)
+        _body(
+            knob_body,
+            [_box(f"{name}_knob_bar", (0, 0, bar[2]), bar, rgba=(0.1, 0.1, 0.1, 1))],
+            pos=(0, 0, top),
+            joint=joint,
+            mass=0.05,
+        )
     )
     regions = (Region(f"{name}_cook_region", name, (0.15, 0.0, top), (0.075, 0.075, 0.03)),)
     arts = (
         Articulation(
-            name, f"{name}_knob_hinge", knob_body, 0.0, 1.0, kind="knob",
-            handle=(0.0, 0.0, bar[2]), normal=(1.0, 0.0, 0.0), lateral=(0.0, 1.0, 0.0), depth=bar[0],
+            name,
+            f"{name}_knob_hinge",
+            knob_body,
+            0.0,
+            1.0,
+            kind="knob",
+            handle=(0.0, 0.0, bar[2]),
+            normal=(1.0, 0.0, 0.0),
+            lateral=(0.0, 1.0, 0.0),
+            depth=bar[0],
             clearance=top + 2 * bar[2] + 0.05,
         ),
     )
@@ -391,7 +478,13 @@ def _rack(name, rgba) -> FixtureBuild:
     ):
         parts.append(_box(f"{name}_cradle{i}", p, hs, rgba=rgba))
     regions = (
-        Region(f"{name}_top_region", name, (0.0, cy, top), (inner - 0.002, inner - 0.002, 0.03), clearance=top + wall_h),
+        Region(
+            f"{name}_top_region",
+            name,
+            (0.0, cy, top),
+            (inner - 0.002, inner - 0.002, 0.03),
+            clearance=top + wall_h,
+        ),
     )
     return FixtureBuild(_body(name, parts), regions, (), (name,))
 
@@ -413,10 +506,34 @@ def _caddy(name, rgba) -> FixtureBuild:
     ]
     parts = [_box(f"{name}_{n}", p, hs, rgba=rgba) for n, p, hs in walls]
     regions = (
-        Region(f"{name}_right_contain_region", name, (0.0063, -0.1434, floor + 0.06), (0.062, 0.062, 0.06), clearance=0.125),
-        Region(f"{name}_left_contain_region", name, (0.0063, 0.1455, floor + 0.06), (0.062, 0.062, 0.06), clearance=0.125),
-        Region(f"{name}_back_contain_region", name, (0.0336, -0.0006, floor + 0.06), (0.02775, 0.062, 0.06), clearance=0.167),
-        Region(f"{name}_front_contain_region", name, (-0.031, -0.0006, 0.0405), (0.02775, 0.062, 0.036), clearance=0.09),
+        Region(
+            f"{name}_right_contain_region",
+            name,
+            (0.0063, -0.1434, floor + 0.06),
+            (0.062, 0.062, 0.06),
+            clearance=0.125,
+        ),
+        Region(
+            f"{name}_left_contain_region",
+            name,
+            (0.0063, 0.1455, floor + 0.06),
+            (0.062, 0.062, 0.06),
+            clearance=0.125,
+        ),
+        Region(
+            f"{name}_back_contain_region",
+            name,
+            (0.0336, -0.0006, floor + 0.06),
+            (0.02775, 0.062, 0.06),
+            clearance=0.167,
+        ),
+        Region(
+            f"{name}_front_contain_region",
+            name,
+            (-0.031, -0.0006, 0.0405),
+            (0.02775, 0.062, 0.036),
+            clearance=0.09,
+        ),
     )
     return FixtureBuild(_body(name, parts), regions, (), (name,))
 
