@@ -7,6 +7,7 @@ Nothing is written before every argument and checkpoint has been checked.
 
 from __future__ import annotations
 
+import re
 import sys
 import time
 
@@ -18,7 +19,7 @@ from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.metrics import io as metrics_io
 from mjx_cf.metrics import report as report_lib
 from mjx_cf.metrics import tables
-from mjx_cf.scenes.registry import list_suites
+from mjx_cf.scenes.registry import ALIASES, list_suites
 
 # CPU-sized defaults: the README's command finishes in minutes with the bundled checkpoints.
 DEFAULT_SUITES = ("libero_cf_spatial",)
@@ -37,6 +38,8 @@ def build_parser():
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # short suite aliases (cf_spatial, ...) name the canonical suites
+    args.suite = [ALIASES.get(n, n) for v in args.suite for n in re.split(r"[,\s]+", v) if n]
     try:
         sweep = sweep_args.validate_args(args, list_suites())
         if args.replan < 1:

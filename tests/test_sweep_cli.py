@@ -1,0 +1,31 @@
+"""`python -m mjx_cf.sweep` rejects bad input with one message and writes nothing."""
+
+from __future__ import annotations
+
+import pytest
+
+from mjx_cf import sweep
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--omega", "3:1"], "inverted"),
+        (["--omega", "-1"], ">= 0"),
+        (["--suite", "cf_spatail"], "Did you mean 'libero_cf_spatial'"),
+        (["--guidance", "vaa"], "Did you mean 'va'"),
+        (["--policy", "/nonexistent/ckpt"], "does not exist"),
+    ],
+)
+def test_bad_input_is_one_clear_error_and_writes_nothing(tmp_path, capsys, argv, message):
+    out = tmp_path / "run"
+    assert sweep.main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_suite_aliases_name_the_canonical_suites(tmp_path, capsys):
+    # a valid alias passes the name check and fails later, on the omega (nothing written)
+    assert sweep.main(["--suite", "cf_spatial,cf_focused", "--omega", "x", "--out", str(tmp_path / "r")]) == 2
+    assert "not a number" in capsys.readouterr().err
