@@ -195,8 +195,9 @@ def test_nan_action_marks_trial_invalid_without_touching_batch(vreset, vstep, pa
     np.testing.assert_array_equal(np.asarray(s_bad.data.qpos)[[0, 2, 3]], np.asarray(s_ok.data.qpos)[[0, 2, 3]])
 
 
-def test_wrong_action_shape_is_a_clear_error(env, params):
-    state = env.reset(_one(params, 0), jax.random.PRNGKey(0))
+def test_wrong_action_shape_is_a_clear_error(env, vreset, params):
+    batch = vreset(params, jax.random.split(jax.random.PRNGKey(0), len(TASKS)))
+    state = jax.tree.map(lambda x: x[0], batch)  # one trial (the check runs before any compute)
     with pytest.raises(ActionError, match=r"shape \(7,\)"):
         env.step(state, jnp.zeros(6))
 
