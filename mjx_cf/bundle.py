@@ -11,7 +11,10 @@ The recipe (the paper's, at toy scale), each stage a library call:
 3. export each (EMA weights + config only) to ``<work>/export/<name>_<head>`` and, with
    ``--export``, into the package (``mjx_cf/checkpoints``).
 
-Every stage is skipped when its output exists (re-running continues a killed pipeline).
+Every stage is skipped when its output exists (re-running continues a killed pipeline); demos are
+cached per (bucket, episode length) group. With ``--jobs N`` the demo groups, then the heads, run
+as N parallel worker processes sharing the device (compiles are host-bound, so this divides the
+compile-dominated wall time on a GPU host with many cores).
 """
 
 from __future__ import annotations
@@ -19,9 +22,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import shutil
+import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -37,9 +43,9 @@ class BundleConfig:
     """Steps of each stage (model/optimiser sizes come from the policies preset)."""
 
     preset: str = "default"
-    pretrain_steps: int = 6000
-    finetune_steps: int = 3000
-    lora_steps: int = 1500
+    pretrain_steps: int = 8000
+    finetune_steps: int = 4000
+    lora_steps: int = 2000
     lora_rank: int = 8
     heads: tuple[str, ...] = ("l1", "flow")
     data: demos.DataConfig = demos.DataConfig()
@@ -47,14 +53,22 @@ class BundleConfig:
 
 PRESETS = {
     "default": BundleConfig(),
-    # CPU-sized (the checkpoints bundled when no GPU was available): minutes on 2 cores
+    # CPU-sized, LIBERO-Spatial scenes only (CF-Spatial, CF-Focused): ~16 min on 2 cores
     "cpu": BundleConfig(
         preset="tiny",
         pretrain_steps=3000,
         finetune_steps=1500,
         lora_steps=500,
         lora_rank=4,
-        data=demos.DataConfig(pretrain_tasks=96, pretrain_demos_per_task=2, lin_demos=10, batch=96, episode_steps=70),
+        data=demos.DataConfig(
+            layout_suites=("libero_spatial",),
+            pretrain_layouts=("libero_spatial/0",),
+            pretrain_tasks=96,
+            pretrain_demos_per_task=2,
+            lin_demos=10,
+            batch=96,
+            episode_steps=70,
+        ),
     ),
     # CI-sized: every stage runs, nothing is meant to be good
     "tiny": BundleConfig(
@@ -63,12 +77,30 @@ PRESETS = {
         finetune_steps=40,
         lora_steps=20,
         lora_rank=2,
-        data=demos.DataConfig(pretrain_tasks=8, pretrain_demos_per_task=1, lin_demos=1, batch=16, episode_steps=60),
+        data=demos.DataConfig(
+            layout_suites=("libero_spatial",),
+            pretrain_layouts=("libero_spatial/0",),
+            pretrain_tasks=8,
+            pretrain_demos_per_task=1,
+            lin_demos=1,
+            batch=16,
+            episode_steps=60,
+        ),
     ),
 }
 
 
-def _train(work: Path, name: str, data_dir: Path, cfg: BundleConfig, variant: str, steps: int, init: Path | None, head: str, extra=()):
+def _train(
+    work: Path,
+    name: str,
+    data_dir: Path,
+    cfg: BundleConfig,
+    variant: str,
+    steps: int,
+    init: Path | None,
+    head: str,
+    extra=(),
+):
     out = work / "runs" / name
     if (out / "DONE").exists():
         return out
@@ -78,29 +110,125 @@ def _train(work: Path, name: str, data_dir: Path, cfg: BundleConfig, variant: st
     rc = training.make_run_config(cfg.preset, variant, overrides, init)
     t0 = time.time()
     res = training.train(rc, data_dir, out, init=init, overwrite=True, progress=sys.stderr.isatty())
-    (out / "DONE").write_text(json.dumps({"seconds": time.time() - t0, "step": int(getattr(res, "step", steps))}))
+    (out / "DONE").write_text(
+        json.dumps({"seconds": time.time() - t0, "step": int(getattr(res, "step", steps))})
+    )
     return out
 
 
-def run(cfg: BundleConfig, work: Path, export: bool = False) -> dict[str, Path]:
-    """Runs the whole recipe; returns the exported policy dirs by name."""
+def _workers(argv_list: list[list[str]], jobs: int) -> None:
+    """Runs `python -m mjx_cf.bundle ARGV` for each argv, `jobs` at a time, sharing the device."""
+    env = {
+        **os.environ,
+        "XLA_PYTHON_CLIENT_PREALLOCATE": "false",
+        "XLA_PYTHON_CLIENT_MEM_FRACTION": f"{0.9 / jobs:.3f}",
+    }
+
+    def one(argv):
+        r = subprocess.run(
+            [sys.executable, "-m", "mjx_cf.bundle", *argv], env=env, capture_output=True, text=True
+        )
+        out = (r.stdout + r.stderr).splitlines()
+        lines = [ln for ln in out if ln.startswith(("[bundle]", "  ", "error"))]
+        if lines:
+            print("\n".join(lines), flush=True)
+        if r.returncode != 0:
+            tail = "\n".join(out[-20:])
+            raise RuntimeError(
+                f"bundle worker {' '.join(argv)} failed (exit {r.returncode}):\n{tail}"
+            )
+
+    with ThreadPoolExecutor(jobs) as ex:
+        list(ex.map(one, argv_list))
+
+
+def run(
+    cfg: BundleConfig,
+    work: Path,
+    export: bool = False,
+    jobs: int = 1,
+    worker_argv: tuple[str, list[str]] | None = None,
+) -> dict[str, Path]:
+    """Runs the whole recipe; returns the exported policy dirs by name.
+
+    `jobs > 1` runs the demo groups and then the heads in parallel workers (`worker_argv` =
+    (preset, --set overrides): the CLI arguments that rebuild `cfg` in a worker).
+    """
     work.mkdir(parents=True, exist_ok=True)
+    if jobs > 1 and worker_argv is None:
+        raise ValueError("jobs > 1 needs worker_argv=(bundle preset, overrides) to rebuild cfg")
+    preset, sets = worker_argv or ("", [])
+
+    def argv(*more_sets):
+        return ["--work", str(work), "--preset", preset, "--set", *sets, *more_sets]
+
+    if jobs > 1:
+        todo = [
+            ["--group", f"{corpus}:{k}"]
+            for corpus in ("pretrain", "finetune")
+            if not (work / "data" / corpus).exists()
+            for k in range(len(demos.corpus_tasks(cfg.data, corpus)))
+        ]
+        _workers([argv() + t for t in todo], jobs)
     data_dirs = {}
     for corpus in ("pretrain", "finetune"):
         d = work / "data" / corpus
         if not d.exists():
             t0 = time.time()
-            _, summary = demos.build_corpus(cfg.data, corpus, d, verbose=sys.stderr.isatty())
-            print(f"[bundle] {corpus}: {summary['num_samples']} samples, {summary['episodes_kept']}/{summary['episodes_run']} episodes, {time.time() - t0:.0f} s", flush=True)
+            _, summary = demos.build_corpus(
+                cfg.data,
+                corpus,
+                d,
+                verbose=sys.stderr.isatty(),
+                cache_dir=work / "data" / f"{corpus}.parts",
+                log=lambda m: print(m, flush=True),
+            )
+            print(
+                f"[bundle] {corpus}: {summary['num_samples']} samples, {summary['episodes_kept']}/{summary['episodes_run']} episodes, {time.time() - t0:.0f} s",
+                flush=True,
+            )
         data_dirs[corpus] = d
+    if jobs > 1 and len(cfg.heads) > 1:
+        _workers([argv(f"heads={h}") for h in cfg.heads], min(jobs, len(cfg.heads)))
     exported = {}
     for head in cfg.heads:
-        pre = _train(work, f"pre_{head}", data_dirs["pretrain"], cfg, "vla", cfg.pretrain_steps, None, head)
-        vla = _train(work, f"vla_{head}", data_dirs["finetune"], cfg, "vla", cfg.finetune_steps, pre, head)
-        va = _train(work, f"va_{head}", data_dirs["finetune"], cfg, "va", cfg.finetune_steps, pre, head)
-        r2 = _train(work, f"vla_dropout_{head}", data_dirs["finetune"], cfg, "vla_dropout", cfg.finetune_steps, pre, head)
-        r4 = _train(work, f"va_lora_{head}", data_dirs["finetune"], cfg, "va_lora", cfg.lora_steps, vla, head, (f"model.lora_rank={cfg.lora_rank}",))
-        for name, run_dir in (("pre", pre), ("vla", vla), ("va", va), ("vla_dropout", r2), ("va_lora", r4)):
+        pre = _train(
+            work, f"pre_{head}", data_dirs["pretrain"], cfg, "vla", cfg.pretrain_steps, None, head
+        )
+        vla = _train(
+            work, f"vla_{head}", data_dirs["finetune"], cfg, "vla", cfg.finetune_steps, pre, head
+        )
+        va = _train(
+            work, f"va_{head}", data_dirs["finetune"], cfg, "va", cfg.finetune_steps, pre, head
+        )
+        r2 = _train(
+            work,
+            f"vla_dropout_{head}",
+            data_dirs["finetune"],
+            cfg,
+            "vla_dropout",
+            cfg.finetune_steps,
+            pre,
+            head,
+        )
+        r4 = _train(
+            work,
+            f"va_lora_{head}",
+            data_dirs["finetune"],
+            cfg,
+            "va_lora",
+            cfg.lora_steps,
+            vla,
+            head,
+            (f"model.lora_rank={cfg.lora_rank}",),
+        )
+        for name, run_dir in (
+            ("pre", pre),
+            ("vla", vla),
+            ("va", va),
+            ("vla_dropout", r2),
+            ("va_lora", r4),
+        ):
             dst = work / "export" / f"{name}_{head}"
             if not dst.exists():
                 ckpt.export_policy(run_dir, dst)
@@ -115,7 +243,10 @@ def run(cfg: BundleConfig, work: Path, export: bool = False) -> dict[str, Path]:
             if dst.exists():
                 shutil.rmtree(dst)
             shutil.copytree(src, dst)
-        meta = {"bundle_config": dataclasses.asdict(cfg), "device": str(jax.devices()[0].device_kind)}
+        meta = {
+            "bundle_config": dataclasses.asdict(cfg),
+            "device": str(jax.devices()[0].device_kind),
+        }
         (CHECKPOINT_DIR / "BUNDLE.json").write_text(json.dumps(meta, indent=2, default=str))
     return exported
 
@@ -124,9 +255,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mjx_cf.bundle", description=__doc__.split("\n")[0])
     ap.add_argument("--work", required=True, help="work dir (data, runs, export)")
     ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="BundleConfig overrides, e.g. data.lin_demos=20")
-    ap.add_argument("--export", action="store_true", help="copy the results into mjx_cf/checkpoints")
+    ap.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="BundleConfig overrides, e.g. data.lin_demos=20",
+    )
+    ap.add_argument(
+        "--export", action="store_true", help="copy the results into mjx_cf/checkpoints"
+    )
+    ap.add_argument("--jobs", type=int, default=1, help="parallel worker processes (GPU hosts: 4)")
+    ap.add_argument("--group", default=None, help=argparse.SUPPRESS)  # worker: CORPUS:K demos only
     args = ap.parse_args(argv)
+    if args.jobs < 1:
+        print(f"error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
     from mjx_cf.policies.config import ConfigError, apply_overrides
 
     try:
@@ -134,9 +278,24 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.group is not None:
+        corpus, _, k = args.group.partition(":")
+        parts = Path(args.work) / "data" / f"{corpus}.parts"
+        demos.cache_group(cfg.data, corpus, int(k), parts, log=print)
+        return 0
+    worker_argv = (args.preset, list(args.set))
     t0 = time.time()
-    out = run(cfg, Path(args.work), export=args.export)
-    print(f"[bundle] done in {time.time() - t0:.0f} s on {jax.devices()[0].device_kind}: {', '.join(sorted(out))}")
+    try:
+        out = run(cfg, Path(args.work), args.export, args.jobs, worker_argv)
+    except RuntimeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        print(
+            f"[bundle] finished stages are kept in {args.work}: rerun to continue", file=sys.stderr
+        )
+        return 1
+    print(
+        f"[bundle] done in {time.time() - t0:.0f} s on {jax.devices()[0].device_kind}: {', '.join(sorted(out))}"
+    )
     return 0
 
 

@@ -27,7 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = demos.apply_overrides(demos.DataConfig(), args.set)
         t0 = time.time()
-        path, summary = demos.build_corpus(cfg, args.corpus, args.out, overwrite=args.overwrite, verbose=True)
+        path, summary = demos.build_corpus(
+            cfg, args.corpus, args.out, overwrite=args.overwrite, verbose=True, log=print
+        )
     except (ValueError, KeyError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -5,9 +5,13 @@ value (`DataConfig`):
 
 * **pretraining corpus** — randomized layouts (`scenes.randomize`) where only the instruction says
   what to do: teaches language grounding;
-* **finetuning corpus** — the LIBERO layouts with their in-domain tasks (L_in), many demos each;
-  the under-observed counterfactual tasks (L_out) get `lout_demos` each (0 or 1); CF-OOD objects
-  none; optionally a fraction of pretraining demos mixed in (`finetune_mix_pretrain`).
+* **finetuning corpus** — the LIBERO layouts with their in-domain tasks (L_in, all four LIBERO
+  suites by default, like a multi-suite LIBERO finetune), many demos each; the under-observed
+  counterfactual tasks (L_out) get `lout_demos` each (0 or 1); CF-OOD objects none; optionally a
+  fraction of pretraining demos mixed in (`finetune_mix_pretrain`).
+
+Corpora span several topology buckets; demos are generated per (bucket, episode length) group —
+one compile each — and concatenated (observations have one shape across buckets).
 
 Demos are the scripted expert with Gaussian action noise on the executed action (the label stays
 the clean expert action, DART-style), seeded from (config seed, task, episode). Only successful
@@ -17,7 +21,11 @@ episodes are kept, from step 0 to `tail_steps` after the goal first holds.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import os
+import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -29,21 +37,33 @@ from mjx_cf.policies.tokenizer import tokenize_batch
 from mjx_cf.scenes import compile as sc_compile
 from mjx_cf.scenes.layouts import Layout
 from mjx_cf.scenes.randomize import RandomConfig, random_task
-from mjx_cf.scenes.registry import TaskSpec, get_suite
+from mjx_cf.scenes.registry import IN_DOMAIN_SUITES, TaskSpec, get_suite
 
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
     """Knobs of the demonstration corpora (the knobs that make the shortcut)."""
 
-    layout_suite: str = "libero_spatial"  # in-domain suite whose layouts form the finetuning scenes
-    cf_suite: str = "libero_cf_spatial"  # its counterfactual tasks (L_out)
-    pretrain_tasks: int = 256  # randomized layouts
+    layout_suites: tuple[str, ...] = IN_DOMAIN_SUITES  # in-domain suites: the finetuning scenes
+    cf_suites: tuple[str, ...] = (
+        "libero_cf_spatial",
+        "libero_cf_object",
+        "libero_cf_long",
+    )  # L_out
+    # randomized pretraining layouts reuse these layouts' fixtures, pretrain_tasks split over them
+    pretrain_layouts: tuple[str, ...] = (
+        "libero_spatial/0",
+        "libero_object/0",
+        "libero_goal/0",
+        "libero_10/0",
+    )
+    pretrain_tasks: int = 256  # randomized layouts (in all)
     pretrain_demos_per_task: int = 2
     lin_demos: int = 50  # demos per in-domain task (LIBERO has 50)
     lout_demos: int = 0  # demos per counterfactual task (0 or 1 in the paper's real-world setup)
     finetune_mix_pretrain: float = 0.0  # fraction of pretraining samples mixed into finetuning
     episode_steps: int = 90  # expert episodes are cut here (the expert needs ~25-60 steps)
+    long_episode_steps: int = 240  # ... and here for long-horizon tasks (LIBERO-10, two goals)
     tail_steps: int = 4
     action_noise: float = 0.1  # std of the noise added to the executed translation action
     horizon: int = 8  # action-chunk length of the labels
@@ -58,6 +78,22 @@ def pretrain_bucket(base: sc_compile.BucketKey) -> sc_compile.BucketKey:
     free = sc_compile.NUM_TOKENS - len(base.fixtures) - sum(slots.values())
     slots["solid"] = slots.get("solid", 0) + max(free, 0)
     return sc_compile.BucketKey(base.fixtures, tuple(sorted(slots.items())))
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """Tasks of one corpus that share a bucket and an episode length (one compile)."""
+
+    key: sc_compile.BucketKey
+    tasks: tuple[TaskSpec, ...]
+    layouts: tuple[Layout | None, ...]
+    demos: tuple[int, ...]
+    steps: int
+
+
+def episode_steps(cfg: DataConfig, task: TaskSpec) -> int:
+    """Expert episode length of a task: short for single-goal tasks, long for LIBERO-10's."""
+    return cfg.long_episode_steps if task.max_steps > 300 else cfg.episode_steps
 
 
 def _rollout_fn(env: Env, steps: int, noise: float):
@@ -87,6 +123,7 @@ def generate(
     layouts: Sequence[Layout | None] | None = None,
     stream: int = 0,
     progress=None,
+    steps: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Runs the expert batched on one bucket and returns training arrays (successful episodes).
 
@@ -97,6 +134,7 @@ def generate(
       cfg: data config (noise, steps, horizon, batch, seed).
       stream: distinguishes corpora so their seeds never coincide.
       progress: optional callable(done, total).
+      steps: episode length (default `cfg.episode_steps`).
 
     Returns:
       dict of arrays in the `policies.dataset` format plus `success` per episode counts.
@@ -109,7 +147,8 @@ def generate(
     stacked = sc_compile.stack_params(params)
     tokens = tokenize_batch([t.instruction for t in tasks])
     env = Env(scene)
-    fn = _rollout_fn(env, cfg.episode_steps, cfg.action_noise)
+    steps = steps or cfg.episode_steps
+    fn = _rollout_fn(env, steps, cfg.action_noise)
     task_idx = np.concatenate([np.full(n, i, np.int32) for i, n in enumerate(demos_per_task)])
     episode = np.concatenate([np.arange(n, dtype=np.int32) for n in demos_per_task])
     base = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), stream)
@@ -143,7 +182,7 @@ def generate(
         for j in range(len(sel)):
             if not metrics.faithful_success[j]:
                 continue
-            t_end = min(int(metrics.faithful_success_step[j]) + cfg.tail_steps, cfg.episode_steps)
+            t_end = min(int(metrics.faithful_success_step[j]) + cfg.tail_steps, steps)
             a = act[j, :t_end]
             H = cfg.horizon
             idx = np.arange(t_end)[:, None] + np.arange(H)[None, :]
@@ -166,30 +205,66 @@ def generate(
     return arrays
 
 
-def corpus_tasks(cfg: DataConfig, which: str):
-    """(bucket key, tasks, layouts, demos per task) of the 'pretrain' or 'finetune' corpus."""
-    lin = get_suite(cfg.layout_suite)
-    base = sc_compile.merge_keys([sc_compile.bucket_key(t) for t in lin])
-    if len(base) != 1:
-        raise ValueError(
-            f"{cfg.layout_suite} spans {len(base)} buckets; demos are generated per bucket"
-        )
+def _groups(tasks, layouts, demos, cfg: DataConfig, keys=None) -> list[Group]:
+    """Splits tasks into (merged bucket, episode length) groups, keeping their order within."""
+    keys = keys or [sc_compile.bucket_key(t) for t in tasks]
+    out = []
+    for mk in sc_compile.merge_keys(keys):
+        idx = [i for i, k in enumerate(keys) if k.fixtures == mk.fixtures]
+        for steps in sorted({episode_steps(cfg, tasks[i]) for i in idx}):
+            sub = [i for i in idx if episode_steps(cfg, tasks[i]) == steps]
+            out.append(
+                Group(
+                    mk,
+                    tuple(tasks[i] for i in sub),
+                    tuple(layouts[i] for i in sub),
+                    tuple(demos[i] for i in sub),
+                    steps,
+                )
+            )
+    return out
+
+
+def corpus_tasks(cfg: DataConfig, which: str) -> list[Group]:
+    """The groups (bucket, tasks, layouts, demos per task, steps) of the 'pretrain' or 'finetune' corpus."""
     if which == "pretrain":
-        key = pretrain_bucket(base[0])
         rng = np.random.default_rng(cfg.seed)
-        pairs = [random_task(key, rng, i, cfg.randomize) for i in range(cfg.pretrain_tasks)]
-        return (
-            key,
-            [p[0] for p in pairs],
-            [p[1] for p in pairs],
-            [cfg.pretrain_demos_per_task] * len(pairs),
-        )
+        groups = []
+        n_lay = len(cfg.pretrain_layouts)
+        if n_lay == 0:
+            raise ValueError(
+                "pretrain_layouts is empty; name at least one layout, e.g. libero_spatial/0"
+            )
+        index = 0
+        for li, lay in enumerate(cfg.pretrain_layouts):
+            base = [t for s in IN_DOMAIN_SUITES for t in get_suite(s) if t.layout == lay]
+            if not base:
+                raise ValueError(
+                    f"pretrain layout {lay!r} has no in-domain task; use e.g. libero_spatial/0"
+                )
+            key = pretrain_bucket(sc_compile.bucket_key(base[0]))
+            n = cfg.pretrain_tasks // n_lay + (li < cfg.pretrain_tasks % n_lay)
+            pairs = [
+                random_task(key, rng, index + i, cfg.randomize, base_layout=lay) for i in range(n)
+            ]
+            index += n
+            if pairs:
+                groups.append(
+                    Group(
+                        key,
+                        tuple(p[0] for p in pairs),
+                        tuple(p[1] for p in pairs),
+                        (cfg.pretrain_demos_per_task,) * n,
+                        cfg.episode_steps,
+                    )
+                )
+        return groups
     if which == "finetune":
-        cf = list(get_suite(cfg.cf_suite)) if cfg.lout_demos > 0 else []
-        tasks = list(lin) + cf
-        keys = sc_compile.merge_keys([sc_compile.bucket_key(t) for t in tasks])
+        lin = [t for s in cfg.layout_suites for t in get_suite(s)]
+        cf = [t for s in cfg.cf_suites for t in get_suite(s)] if cfg.lout_demos > 0 else []
+        tasks = lin + cf
         demos = [cfg.lin_demos] * len(lin) + [cfg.lout_demos] * len(cf)
-        return keys[0], tasks, [None] * len(tasks), demos
+        return _groups(tasks, [None] * len(tasks), demos, cfg)
     raise ValueError(f"unknown corpus {which!r}; use 'pretrain' or 'finetune'")
 
 
@@ -200,50 +275,151 @@ def apply_overrides(cfg: DataConfig, overrides: Sequence[str]) -> DataConfig:
     return _apply(cfg, list(overrides))
 
 
-def build_corpus(cfg: DataConfig, which: str, out, overwrite: bool = False, verbose: bool = False):
+def _group_tag(g: Group, cfg: DataConfig, stream: int) -> str:
+    """A content hash of what a group's demos depend on (names the group's cache file)."""
+    text = repr(
+        (g.key, [(t.suite, t.name, t.instruction) for t in g.tasks], g.demos, g.steps, stream, cfg)
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _generate_groups(
+    groups: Sequence[Group], cfg: DataConfig, stream: int, verbose: bool, cache_dir=None, log=None
+):
+    """Expert demos of every group, concatenated (episode and task ids made global).
+
+    With `cache_dir`, each group's arrays are saved there when done (atomically) and reused by a
+    later call with the same config, so a killed run loses at most the group in flight.
+    """
+    from tqdm.auto import tqdm
+
+    bar = tqdm(
+        total=int(sum(sum(g.demos) for g in groups)), desc="demos", unit="ep", disable=not verbose
+    )
+    parts, tasks, kept = [], [], []
+    done = 0
+    for g in groups:
+
+        def progress(d, _total, done=done):
+            bar.n = done + d
+            bar.refresh()
+
+        cached = Path(cache_dir) / f"group_{_group_tag(g, cfg, stream)}.npz" if cache_dir else None
+        t0 = time.time()
+        hit = cached is not None and cached.exists()
+        if hit:
+            with np.load(cached) as f:
+                arr = {k: f[k] for k in f.files}
+        else:
+            arr = generate(
+                sc_compile.build_scene(g.key),
+                g.tasks,
+                g.demos,
+                cfg,
+                g.layouts,
+                stream=stream,
+                progress=progress,
+                steps=g.steps,
+            )
+            if cached is not None:
+                cached.parent.mkdir(parents=True, exist_ok=True)
+                tmp = cached.with_suffix(".tmp.npz")
+                np.savez_compressed(tmp, **arr)
+                os.replace(tmp, cached)
+        done += sum(g.demos)
+        k = arr.pop("kept_per_task")
+        kept.append(k)
+        if log is not None:
+            log(
+                f"  {g.key.name} ({len(g.tasks)} tasks, {g.steps} steps): {int(k.sum())}/{sum(g.demos)} "
+                f"episodes kept{' (cached)' if cached is not None and hit else ''}, {time.time() - t0:.0f} s"
+            )
+        parts.append(arr)
+        tasks.extend(g.tasks)
+    bar.close()
+    return (
+        _concat(parts, [len(g.tasks) for g in groups]),
+        tasks,
+        np.concatenate(kept) if kept else np.zeros(0, np.int64),
+    )
+
+
+def cache_group(cfg: DataConfig, which: str, k: int, cache_dir, log=None) -> None:
+    """Generates group `k` of a corpus into `cache_dir` (what parallel workers run)."""
+    groups = corpus_tasks(cfg, which)
+    if not 0 <= k < len(groups):
+        raise ValueError(f"the {which} corpus has {len(groups)} groups; got group {k}")
+    _generate_groups([groups[k]], cfg, 0 if which == "pretrain" else 1, False, cache_dir, log)
+
+
+def _concat(
+    parts: Sequence[dict[str, np.ndarray]], num_tasks: Sequence[int]
+) -> dict[str, np.ndarray]:
+    """Concatenates datasets (part i covers num_tasks[i] tasks), offsetting `episode` and `task_id`
+    so they stay unique and index the concatenated task list."""
+    out: dict[str, list[np.ndarray]] = {}
+    ep_off = task_off = 0
+    for p, nt in zip(parts, num_tasks, strict=True):
+        if len(p.get("episode", ())) > 0:
+            for k, v in p.items():
+                v = v + ep_off if k == "episode" else v + task_off if k == "task_id" else v
+                out.setdefault(k, []).append(v)
+            ep_off += int(p["episode"].max()) + 1
+        task_off += nt
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def build_corpus(
+    cfg: DataConfig,
+    which: str,
+    out,
+    overwrite: bool = False,
+    verbose: bool = False,
+    cache_dir=None,
+    log=None,
+):
     """Generates the 'pretrain' or 'finetune' corpus and saves it as a dataset directory.
+
+    `cache_dir` keeps each (bucket, episode length) group's demos as it finishes, so a rerun after
+    a kill resumes from the finished groups.
 
     Returns:
       (path, summary dict) — the summary is also stored in the manifest's `data_config`.
     """
-    from tqdm.auto import tqdm
-
     from mjx_cf.policies.dataset import FORMAT_VERSION, save_dataset
 
-    key, tasks, layouts, n_demos = corpus_tasks(cfg, which)
-    scene = sc_compile.build_scene(key)
-    bar = tqdm(total=int(sum(n_demos)), desc=f"{which} demos", unit="ep", disable=not verbose)
-
-    def progress(done, total):
-        bar.n = done
-        bar.refresh()
-
-    arrays = generate(scene, tasks, n_demos, cfg, layouts, stream=0 if which == "pretrain" else 1, progress=progress)
-    bar.close()
-    kept = arrays.pop("kept_per_task")
+    groups = corpus_tasks(cfg, which)
+    arrays, tasks, kept = _generate_groups(
+        groups, cfg, 0 if which == "pretrain" else 1, verbose, cache_dir, log
+    )
     if which == "finetune" and cfg.finetune_mix_pretrain > 0:
-        pre_key, pre_tasks, pre_layouts, pre_n = corpus_tasks(cfg, "pretrain")
-        pre = generate(sc_compile.build_scene(pre_key), pre_tasks, pre_n, cfg, pre_layouts, stream=0)
-        pre.pop("kept_per_task")
-        n_fine = len(arrays["episode"])
-        take = int(round(cfg.finetune_mix_pretrain / max(1e-9, 1 - cfg.finetune_mix_pretrain) * n_fine))
-        sel = np.random.default_rng(cfg.seed).choice(len(pre["episode"]), size=min(take, len(pre["episode"])), replace=False)
-        offset = int(arrays["episode"].max()) + 1 if n_fine else 0
-        for k in arrays:
-            extra = pre[k][sel]
-            if k == "episode":
-                extra = extra + offset
-            if k == "task_id":
-                extra = extra + len(tasks)
-            arrays[k] = np.concatenate([arrays[k], extra])
+        pre, pre_tasks, _ = _generate_groups(
+            corpus_tasks(cfg, "pretrain"), cfg, 0, verbose, cache_dir, log
+        )
+        n_fine = len(arrays.get("episode", ()))
+        take = int(
+            round(cfg.finetune_mix_pretrain / max(1e-9, 1 - cfg.finetune_mix_pretrain) * n_fine)
+        )
+        n_pre = len(pre.get("episode", ()))
+        sel = np.sort(
+            np.random.default_rng(cfg.seed).choice(n_pre, size=min(take, n_pre), replace=False)
+        )
+        arrays = _concat(
+            [arrays, {k: v[sel] for k, v in pre.items()}], [len(tasks), len(pre_tasks)]
+        )
         tasks = list(tasks) + [dataclasses.replace(t, suite="pretrain_mix") for t in pre_tasks]
         kept = np.concatenate([kept, np.zeros(len(pre_tasks), np.int64)])
+    if not arrays:
+        raise ValueError(
+            f"the {which} corpus has no successful expert episode; raise episode_steps or check the "
+            "expert with `python -m mjx_cf.scenes check`"
+        )
     device = jax.devices()[0]
     summary = {
         "corpus": which,
         "config": dataclasses.asdict(cfg),
-        "bucket": key.name,
-        "episodes_run": int(sum(n_demos)),
+        "buckets": sorted({g.key.name for g in groups}),
+        "episodes_run": int(sum(sum(g.demos) for g in groups)),
         "episodes_kept": int(kept.sum()),
         "num_samples": int(len(arrays["episode"])),
         "device": f"{device.platform}:{device.device_kind}",

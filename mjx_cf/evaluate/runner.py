@@ -129,15 +129,22 @@ class Evaluator:
 
         self._fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
 
-    def run_chunk(self, policy_params, sel: np.ndarray, chunk_size: int):
-        """Metrics (host numpy) of trials `sel` (indices into the batch), padded to chunk_size."""
+    def run_chunk(self, policy_params, sel: np.ndarray, chunk_size: int, omega=None):
+        """Metrics (host numpy) of trials `sel` (indices into the batch), padded to chunk_size.
+
+        `omega` (f32[len(batch)]) replaces the batch's guidance scales: a traced input, so any
+        values reuse the compiled program.
+        """
         b = self.batch
         n = len(sel)
         size = -(-chunk_size // self.num_devices) * self.num_devices
         pad = np.concatenate([sel, np.full(size - n, sel[-1])])
+        om = b.omega if omega is None else np.asarray(omega, np.float32)
+        if om.shape != b.omega.shape:
+            raise ValueError(f"omega has shape {om.shape}; expected {b.omega.shape} (one per trial)")
         args = [
             jax.device_put(jnp.asarray(x[pad]), self.sharding)
-            for x in (b.task_index, b.trial, b.omega)
+            for x in (b.task_index, b.trial, om)
         ]
         out = self._fn(policy_params, *args)
         return jax.tree.map(lambda x: np.asarray(x)[:n], jax.device_get(out))

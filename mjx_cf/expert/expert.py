@@ -235,6 +235,29 @@ def _top_along(env: Env, state: State, a_xy, b_xy, radius, exclude):
     return jnp.max(jnp.where(near, pos[:, 2] + task.size[:, 2] / 2, 0.0))
 
 
+def _source_clear(env: Env, state: State, st: _Static, p):
+    """Height (world z) of the walls around a fixture region (a drawer, a caddy compartment, the
+    rack's cradle) that point p is in: what a subject picked there must clear before moving."""
+    task = state.task
+    d = state.data
+    top = jnp.float32(0.0)
+    for i in range(len(env.scene.fixed_regions)):
+        rb = task.region_body[i]
+        rmat = d.xmat[rb]
+        half = task.region_half[i]
+        loc = rmat.T @ (p - (d.xpos[rb] + rmat @ task.region_center[i]))
+        inside = jnp.all(jnp.abs(loc[:2]) <= half[:2]) & (jnp.abs(loc[2]) <= half[2] + 0.05)
+        clear = st.region_clear[i]
+        wall = (
+            d.xpos[rb, 2] + clear
+            if not np.isnan(clear)
+            else (d.xpos[rb] + rmat @ task.region_center[i])[2] + half[2]
+        )
+        entry = np.linalg.norm(st.region_entry[i]) > 0.5
+        top = jnp.where(inside & (not entry), jnp.maximum(top, wall), top)
+    return top
+
+
 def _clear_z(env: Env, state: State):
     """Grip height at which the fingers clear every object around the gripper (move up first)."""
     ee = state.data.qpos[env.scene.gripper_qpos][:3]
@@ -292,11 +315,16 @@ def _footprint(task, st: _Static, s):
     return 2 * task.geom_size[jnp.asarray(st.base_geom)[s], :2]
 
 
-def _fits(fp, theta, half):
+def _overflow(fp, theta, half):
+    """How far a footprint (x, y) turned by theta sticks out of a region (negative: it fits)."""
     c, s = jnp.abs(jnp.cos(theta)), jnp.abs(jnp.sin(theta))
     ex = c * fp[0] + s * fp[1]
     ey = s * fp[0] + c * fp[1]
-    return (ex <= 2 * half[0] - FIT_MARGIN) & (ey <= 2 * half[1] - FIT_MARGIN)
+    return jnp.maximum(ex - (2 * half[0] - FIT_MARGIN), ey - (2 * half[1] - FIT_MARGIN))
+
+
+def _fits(fp, theta, half):
+    return _overflow(fp, theta, half) <= 0.0
 
 
 def _destination(env: Env, state: State, st: _Static, k, row):
@@ -365,13 +393,12 @@ def _destination(env: Env, state: State, st: _Static, k, row):
     fp = _footprint(task, st, s)
     short_x = fp[0] <= fp[1]
     theta_multi = jnp.where(axis_x == short_x, 0.0, jnp.pi / 2)
-    theta_single = jnp.where(
-        _fits(fp, rel, half),
-        rel,
-        jnp.where(
-            _fits(fp, 0.0, half), 0.0, jnp.where(_fits(fp, jnp.pi / 2, half), jnp.pi / 2, rel)
-        ),
+    # keep the yaw if it fits, else the region-aligned yaw that sticks out least (a region's box can
+    # be a little smaller than the space inside the walls)
+    aligned = jnp.where(
+        _overflow(fp, 0.0, half) <= _overflow(fp, jnp.pi / 2, half), 0.0, jnp.pi / 2
     )
+    theta_single = jnp.where(_fits(fp, rel, half), rel, aligned)
     theta = jnp.where(n > 1, theta_multi, theta_single)
     control = (t_slot < 0) & (rb != 0)
     dpsi = jnp.where(control, _wrap_half_turn(theta - rel), 0.0)
@@ -450,13 +477,15 @@ def _carry(env: Env, state: State, st: _Static, k, row):
     # ---- from above
     reach = jnp.max(task.size[s, :2]) / 2
     others = _top_along(env, state, p_s[:2], dst["xy"], reach + 0.02, s)
+    others = jnp.maximum(others, _source_clear(env, state, st, p_s))
     travel = jnp.maximum(jnp.maximum(dst["rim"], dst["surface"]), others) + TRAVEL_CLEARANCE
     goal_xy = dst["xy"] + off_xy
     far = (jnp.linalg.norm(ee[:2] - goal_xy) > XY_TOL) | ~yaw_ok
     lifted = bottom > travel - 0.02
     need_lift = far & ~lifted
     lift = jnp.concatenate([ee[:2], (ee[2] + travel - bottom + 0.005)[None]])
-    carry = jnp.concatenate([goal_xy, (ee[2] + travel - bottom)[None]])
+    # carried level (from a drawer or a cabinet's top, not down into what is in between)
+    carry = jnp.concatenate([goal_xy, (ee[2] + jnp.maximum(travel - bottom, 0.0))[None]])
     lower = jnp.concatenate([goal_xy, (ee[2] - (bottom - dst["surface"]) + 0.004)[None]])
     target = jnp.where(need_lift[None], lift, jnp.where(far[None], carry, lower))
     # into a basket, let go once the fingers reach its rim (they hold the subject outside it)

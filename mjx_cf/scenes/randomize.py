@@ -23,9 +23,9 @@ GRID_X = (-0.26, 0.16)
 GRID_Y = (-0.12, 0.36)
 MAX_GRASP_WIDTH = 0.072  # the gripper opens 8 cm; leave room
 TEMPLATES = (
-    "Pick up the {s} and place it on the {d}",
-    "put the {s} on the {d}",
-    "place the {s} on the {d}",
+    "Pick up the {s} and place it {p} the {d}",
+    "put the {s} {p} the {d}",
+    "place the {s} {p} the {d}",
 )
 
 
@@ -52,8 +52,6 @@ def _pools(cfg: RandomConfig) -> dict[str, list[str]]:
             continue  # not graspable by this gripper
         if tpl == "flat" and max(size[0], size[1]) > 0.2:
             continue  # a frying pan does not fit the grid
-        if tpl == "basket":
-            continue
         pools.setdefault(tpl, []).append(name)
     return pools
 
@@ -92,7 +90,11 @@ def _words(category: str) -> str:
 
 
 def random_task(
-    key: BucketKey, rng: np.random.Generator, index: int, cfg: RandomConfig = RandomConfig()
+    key: BucketKey,
+    rng: np.random.Generator,
+    index: int,
+    cfg: RandomConfig = RandomConfig(),
+    base_layout: str | None = None,
 ) -> tuple[TaskSpec, Layout]:
     """One random task whose objects fit bucket `key` (a TaskSpec and its synthetic Layout).
 
@@ -101,8 +103,9 @@ def random_task(
       rng: numpy Generator (host-side; the task's initial states are then drawn on device).
       index: becomes the task's name and layout id (``random/<index>``).
       cfg: the family's knobs.
+      base_layout: the layout whose fixtures are reused (default `cfg.base_layout`).
     """
-    base = get_layout(cfg.base_layout)
+    base = get_layout(base_layout or cfg.base_layout)
     pools = _pools(cfg)
     fixture_names = [f.name for f in base.fixtures]
     regions = [
@@ -119,15 +122,28 @@ def random_task(
             used[cat] = used.get(cat, 0) + 1
             objects.append(Instance(f"{cat}_{used[cat]}", cat))
     graspable = [o for o in objects if _template_of(o.category) in ("solid", "open_container")]
-    receptacles = [o for o in objects if _template_of(o.category) in ("flat", "open_container")]
+    receptacles = [
+        o for o in objects if _template_of(o.category) in ("flat", "open_container", "basket")
+    ]
     subject = graspable[rng.integers(len(graspable))]
     fixture_tops = [r for r in _fixture_regions(key) if r.endswith(("_top_side", "_cook_region"))]
     dests = [o.name for o in receptacles if o.category != subject.category] + fixture_tops
+    if not dests:
+        raise ValueError(
+            f"bucket {key.name} of {base.id} has no receptacle for a pick-and-place task; "
+            "choose a base layout with a plate, bowl, basket or a fixture top"
+        )
     dest = dests[rng.integers(len(dests))]
+    into = any(o.name == dest and _template_of(o.category) == "basket" for o in objects)
     keep = {subject.name, dest}
     objects = [o for o in objects if o.name in keep or rng.random() >= cfg.p_absent]
     # placements: distinct grid cells; some objects on a free fixture top
     cells = _cells(base)
+    if len(cells) < len(objects):
+        raise ValueError(
+            f"{base.id} leaves {len(cells)} free table cells for {len(objects)} objects; "
+            "choose a base layout with fewer fixtures or a bucket with fewer slots"
+        )
     order = rng.permutation(len(cells))
     init = [a for a in base.init if a[1] in fixture_names]
     free_tops = [r for r in fixture_tops if r != dest]
@@ -151,7 +167,7 @@ def random_task(
         subj_phrase = _words(subject.category)
     dest_phrase = _dest_words(dest, objects)
     template = TEMPLATES[rng.integers(len(TEMPLATES))]
-    instruction = template.format(s=subj_phrase, d=dest_phrase).lower()
+    instruction = template.format(s=subj_phrase, p="in" if into else "on", d=dest_phrase).lower()
     lid = f"random/{index}"
     layout = Layout(
         id=lid,
@@ -164,10 +180,10 @@ def random_task(
         objects=tuple(objects),
         regions=tuple(regions),
         init=tuple(init),
-        goal=(("on", subject.name, dest),),
+        goal=(("in" if into else "on", subject.name, dest),),
         obj_of_interest=(subject.name,),
     )
-    goal = (Predicate("on", (subject.name, dest)),)
+    goal = (Predicate("in" if into else "on", (subject.name, dest)),)
     task = TaskSpec(
         suite="random",
         name=f"random_{index}",

@@ -1,0 +1,105 @@
+"""The demonstration corpora's host-side design: which tasks, buckets and episode lengths they
+span, the randomized pretraining family (language is the only cue) and the concatenation of
+per-bucket parts. (Generating demos compiles the expert; that runs in `python -m mjx_cf.bundle`.)"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mjx_cf.data import demos
+from mjx_cf.scenes import compile as C
+from mjx_cf.scenes.randomize import random_task
+from mjx_cf.scenes.registry import IN_DOMAIN_SUITES, get_suite
+
+
+def test_finetune_corpus_covers_every_in_domain_task_once():
+    cfg = demos.DataConfig(lin_demos=7)
+    groups = demos.corpus_tasks(cfg, "finetune")
+    names = [(t.suite, t.index) for g in groups for t in g.tasks]
+    want = [(t.suite, t.index) for s in IN_DOMAIN_SUITES for t in get_suite(s)]
+    assert sorted(names) == sorted(want) and len(names) == len(set(names)) == 40
+    assert all(d == 7 for g in groups for d in g.demos)
+    for g in groups:  # every task fits its group's bucket and episode length
+        assert all(C.bucket_key(t).fixtures == g.key.fixtures for t in g.tasks)
+        assert {demos.episode_steps(cfg, t) for t in g.tasks} == {g.steps}
+    assert {g.steps for g in groups} == {cfg.episode_steps, cfg.long_episode_steps}
+    assert all(
+        t.suite == "libero_10" for g in groups if g.steps == cfg.long_episode_steps for t in g.tasks
+    )
+
+
+def test_lout_demos_add_the_counterfactual_tasks_only_when_asked():
+    base = demos.DataConfig()
+    n0 = sum(len(g.tasks) for g in demos.corpus_tasks(base, "finetune"))
+    cfg = dataclasses.replace(base, lout_demos=1, cf_suites=("libero_cf_spatial",))
+    groups = demos.corpus_tasks(cfg, "finetune")
+    cf = [
+        (t, d)
+        for g in groups
+        for t, d in zip(g.tasks, g.demos, strict=True)
+        if t.suite == "libero_cf_spatial"
+    ]
+    assert sum(len(g.tasks) for g in groups) == n0 + 15 and len(cf) == 15
+    assert all(d == 1 for _, d in cf)
+
+
+def test_pretrain_tasks_split_over_the_base_layouts_and_ground_language():
+    cfg = demos.DataConfig(pretrain_tasks=30)
+    groups = demos.corpus_tasks(cfg, "pretrain")
+    assert len(groups) == len(cfg.pretrain_layouts)
+    assert sum(len(g.tasks) for g in groups) == 30
+    assert sorted(len(g.tasks) for g in groups) == [7, 7, 8, 8]
+    idx = [t.index for g in groups for t in g.tasks]
+    assert idx == list(range(30))  # unique names across groups
+    for g in groups:
+        for t, lay in zip(g.tasks, g.layouts, strict=True):
+            # the target is drawn independently of the scene: faithful == biased, and it is named
+            assert t.faithful == t.biased and t.faithful_targets[0] in {o.name for o in lay.objects}
+            assert C.bucket_key(t, lay).fixtures == g.key.fixtures
+
+
+def test_basket_scenes_give_in_tasks():
+    key = demos.pretrain_bucket(C.bucket_key(get_suite("libero_object")[0]))
+    rng = np.random.default_rng(0)
+    tasks = [random_task(key, rng, i, base_layout="libero_object/0")[0] for i in range(30)]
+    into = [t for t in tasks if t.faithful[0].op == "in"]
+    assert into and all(" in the basket" in t.instruction for t in into)
+    assert all(" on the " in t.instruction for t in tasks if t.faithful[0].op == "on")
+
+
+def test_bad_pretrain_layout_is_named():
+    with pytest.raises(ValueError, match="no in-domain task"):
+        demos.corpus_tasks(demos.DataConfig(pretrain_layouts=("libero_spatial/99",)), "pretrain")
+    with pytest.raises(ValueError, match="empty"):
+        demos.corpus_tasks(demos.DataConfig(pretrain_layouts=()), "pretrain")
+
+
+def test_concat_offsets_episodes_and_task_ids():
+    def part(eps, tids):
+        return {
+            "episode": np.asarray(eps, np.int32),
+            "task_id": np.asarray(tids, np.int32),
+            "x": np.arange(len(eps)),
+        }
+
+    a = part([0, 0, 1], [0, 0, 1])  # 3 tasks, the last had no kept episode
+    empty = {
+        "episode": np.zeros(0, np.int32),
+        "task_id": np.zeros(0, np.int32),
+        "x": np.zeros(0, np.int64),
+    }
+    b = part([0, 1], [1, 0])
+    out = demos._concat([a, empty, b], [3, 2, 2])
+    np.testing.assert_array_equal(out["episode"], [0, 0, 1, 2, 3])
+    np.testing.assert_array_equal(out["task_id"], [0, 0, 1, 6, 5])
+    np.testing.assert_array_equal(out["x"], [0, 1, 2, 0, 1])
+
+
+def test_overrides_parse_tuples():
+    cfg = demos.apply_overrides(
+        demos.DataConfig(), ["layout_suites=libero_spatial,libero_goal", "lin_demos=3"]
+    )
+    assert cfg.layout_suites == ("libero_spatial", "libero_goal") and cfg.lin_demos == 3

@@ -1,0 +1,110 @@
+"""The evaluator's batching contracts, with the bundled checkpoints on two CF-Spatial tasks:
+
+- a vmapped omega sweep gives, trial for trial, what a loop over omega gives, from one compile;
+- trials sharded over 4 (forced host CPU) devices give what one device gives;
+- omega actually reaches the policy (different omegas give different rollouts), so the two
+  checks above compare something that can differ.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_cf.evaluate.rollout import RolloutConfig
+from mjx_cf.evaluate.runner import Evaluator, make_trials
+from mjx_cf.evaluate.sweep import Unit, guided_apply_for, policies_for
+from mjx_cf.scenes.registry import get_suite
+
+OMEGAS = (0.0, 1.0, 2.5)
+CFG = RolloutConfig(max_steps=60, wait_steps=2, replan=4)
+FIELDS = (
+    "first_touched",
+    "first_touch_step",
+    "grasp_pos",
+    "touched",
+    "faithful_grounding",
+    "biased_grounding",
+)
+
+
+class CountingApply:
+    """The guided policy, counting how often JAX traces it."""
+
+    def __init__(self, fn):
+        self.fn, self.traces = fn, 0
+
+    def __call__(self, *args, **kwargs):
+        self.traces += 1
+        return self.fn(*args, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    tasks = get_suite("libero_cf_spatial")[:2]
+    (batch,) = make_trials(tasks, trials=2, omegas=OMEGAS)
+    cond, uncond = policies_for("l1", "va", None, None)
+    unit = Unit("l1", "va", batch, cond, uncond, 0, 1)
+    apply, params = guided_apply_for(unit, "final", "constant")
+    return batch, CountingApply(apply), params
+
+
+@pytest.fixture(scope="module")
+def single(setup):
+    batch, apply, params = setup
+    ev = Evaluator(batch, CFG, apply, seed=3, num_devices=1)
+    n = len(batch.task_index)
+    swept = ev.run_chunk(params, np.arange(n), n)
+    traces_after_sweep = apply.traces
+    looped = {w: ev.run_chunk(params, np.arange(n), n, omega=np.full(n, w)) for w in OMEGAS}
+    return ev, swept, looped, traces_after_sweep, apply.traces
+
+
+def _rows(metrics, rows):
+    return {f: np.asarray(getattr(metrics, f))[rows] for f in FIELDS}
+
+
+def test_vmapped_omega_sweep_equals_loop_over_omega_with_one_compile(setup, single):
+    batch, _, _ = setup
+    _, swept, looped, traces_sweep, traces_total = single
+    assert traces_sweep >= 1 and traces_total == traces_sweep  # the loop reused the sweep's program
+    for w in OMEGAS:
+        rows = np.flatnonzero(batch.omega == w)
+        a, b = _rows(swept, rows), _rows(looped[w], rows)
+        for f in FIELDS:
+            np.testing.assert_array_equal(a[f], b[f], err_msg=f"{f} at omega={w}")
+
+
+def test_omega_reaches_the_policy(setup, single):
+    batch, _, _ = setup
+    _, swept, _, _, _ = single
+    assert (np.asarray(swept.first_touched) >= 0).any(), (
+        "no trial touched anything: horizon too short"
+    )
+    by_w = [_rows(swept, np.flatnonzero(batch.omega == w)) for w in OMEGAS]
+    differs = [
+        not np.array_equal(by_w[0][f], by_w[-1][f], equal_nan=True)
+        for f in ("first_touch_step", "grasp_pos")
+    ]
+    assert any(differs), "omega=0 and omega=2.5 gave identical rollouts"
+
+
+def test_sharded_over_four_devices_equals_one_device(setup, single):
+    batch, apply, params = setup
+    assert jax.device_count() == 4, "tests/conftest.py forces 4 host devices"
+    ev1, swept, _, _, _ = single
+    ev4 = Evaluator(batch, CFG, apply, seed=3)
+    assert ev4.num_devices == 4
+    n = len(batch.task_index)
+    sel = np.arange(n - 1)  # 11 trials: the chunk is padded to 12 = a multiple of the mesh
+    m4 = ev4.run_chunk(params, sel, n - 1)
+    a, b = _rows(m4, sel), _rows(swept, sel)
+    for f in FIELDS:
+        np.testing.assert_allclose(a[f], b[f], rtol=0, atol=1e-6, err_msg=f)
+
+
+def test_run_chunk_rejects_misshaped_omega(single):
+    ev = single[0]
+    with pytest.raises(ValueError, match="one per trial"):
+        ev.run_chunk(None, np.arange(2), 2, omega=np.zeros(3))
