@@ -70,6 +70,22 @@ PRESETS = {
             episode_steps=70,
         ),
     ),
+    # CPU-sized over every suite's scenes (the fallback when no GPU is lent): ~1 h on 2 cores
+    "cpu_all": BundleConfig(
+        preset="tiny",
+        pretrain_steps=3000,
+        finetune_steps=2000,
+        lora_steps=500,
+        lora_rank=4,
+        data=demos.DataConfig(
+            pretrain_tasks=96,
+            pretrain_demos_per_task=2,
+            lin_demos=10,
+            batch=100,
+            episode_steps=70,
+            long_episode_steps=200,
+        ),
+    ),
     # CI-sized: every stage runs, nothing is meant to be good
     "tiny": BundleConfig(
         preset="tiny",

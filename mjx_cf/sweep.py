@@ -29,9 +29,9 @@ DEFAULT_GUIDANCE = ("none", "va")
 
 def build_parser():
     p = sweep_args.build_parser()
-    p.set_defaults(suite=list(DEFAULT_SUITES), trials=DEFAULT_TRIALS, guidance=list(DEFAULT_GUIDANCE))
-    p.add_argument("--replan", type=int, default=4, help="actions executed per chunk (default 4)")
-    p.add_argument("--wait-steps", type=int, default=10, help="initial no-op steps (default 10)")
+    p.set_defaults(
+        suite=list(DEFAULT_SUITES), trials=DEFAULT_TRIALS, guidance=list(DEFAULT_GUIDANCE)
+    )
     return p
 
 
@@ -42,8 +42,6 @@ def main(argv: list[str] | None = None) -> int:
     args.suite = [ALIASES.get(n, n) for v in args.suite for n in re.split(r"[,\s]+", v) if n]
     try:
         sweep = sweep_args.validate_args(args, list_suites())
-        if args.replan < 1:
-            raise sweep_args.SweepArgError(f"--replan {args.replan} must be >= 1")
         units = sweep_lib.plan(
             sweep.suites, sweep.heads, sweep.guidance, sweep.omega, sweep.trials, sweep.chunk_size,
             sweep.policy, sweep.prior,
@@ -61,21 +59,27 @@ def main(argv: list[str] | None = None) -> int:
     pending = set(store.pending_chunks(total_chunks))
     device = metrics_io.describe_device()
     print(
-        f"sweep: {len(units)} compiled units, {total_chunks} chunks ({len(pending)} to run), "
+        f"sweep: {len(units)} units, {total_chunks} chunks ({len(pending)} to run), "
         f"omega {list(sweep.omega)}, suites {list(sweep.suites)}, {sweep.trials} trials/task, "
         f"device {jax.devices()[0].device_kind}"
     )
     from tqdm.auto import tqdm
 
     bar = tqdm(total=sum(len(u.batch.task_index) for u in units), unit="trial", desc="trials")
-    bar.update(sum(len(u.batch.task_index) for u in units) - _pending_trials(units, pending, sweep.chunk_size))
+    bar.update(
+        sum(len(u.batch.task_index) for u in units)
+        - _pending_trials(units, pending, sweep.chunk_size)
+    )
     t0 = time.time()
 
     def progress(n, dt):
         bar.update(n)
         bar.set_postfix(trials_per_s=f"{n / max(dt, 1e-9):.1f}")
 
-    rcfg = lambda max_steps: RolloutConfig(max_steps=max_steps, wait_steps=args.wait_steps, replan=args.replan)  # noqa: E731
+    def rcfg(max_steps: int) -> RolloutConfig:
+        cap = max_steps if sweep.max_steps is None else min(max_steps, sweep.max_steps)
+        return RolloutConfig(max_steps=cap, wait_steps=sweep.wait_steps, replan=sweep.replan)
+
     stats = sweep_lib.run(
         units, pending, store.write_chunk, sweep.chunk_size, sweep.seed, rcfg,
         flow_mode=sweep.flow_mode, schedule=sweep.schedule, progress=progress,
@@ -83,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     bar.close()
     wall = time.time() - t0
     records = store.read_records()
-    config = dict(sweep.config(), replan=args.replan, wait_steps=args.wait_steps, command=" ".join(sys.argv))
+    config = dict(sweep.config(), command=" ".join(sys.argv))
     rep = report_lib.write_report(
         records, sweep.out, config=config, seeds={"base_seed": sweep.seed, "trials": sweep.trials},
         device=device,
@@ -93,8 +97,9 @@ def main(argv: list[str] | None = None) -> int:
         tables.print_table(tables.in_domain_table(records))
     sps = stats["control_steps"] / max(stats["seconds"], 1e-9)
     print(
-        f"\n{len(records)} trials in {wall:.1f} s ({stats['compiles']} compiled units; "
-        f"{sps:,.0f} control steps/s incl. compile) on {device['summary']}; report: {rep.markdown}"
+        f"\n{len(records)} trials in {wall:.1f} s ({stats['compiles']} compiled programs, "
+        f"{stats['compile_seconds']:.1f} s compiling in parallel; then {sps:,.0f} simulated control "
+        f"steps/s) on {device['summary']}; report: {rep.markdown}"
     )
     return 0
 

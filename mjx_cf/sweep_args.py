@@ -246,6 +246,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="trials per result chunk (default 512)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace the run in --out")
+    p.add_argument("--replan", type=int, default=4, help="actions executed per chunk (default 4)")
+    p.add_argument("--wait-steps", type=int, default=10, help="initial no-op steps (default 10)")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="cap every task's horizon (default: each task's LIBERO horizon); for smoke runs",
+    )
     return p
 
 
@@ -284,6 +292,9 @@ class SweepArgs:
         schedule_reverse: reversed ramp (traced schedule parameter).
         seed: base seed.
         chunk_size: trials per chunk file.
+        replan: actions executed per policy chunk before the next query.
+        wait_steps: no-op steps before the policy starts (objects settle).
+        max_steps: cap on every task's horizon (None: each task's LIBERO horizon).
         out: run directory.
         resume: continue an existing run.
         overwrite: replace an existing run.
@@ -303,6 +314,9 @@ class SweepArgs:
     schedule_reverse: bool
     seed: int
     chunk_size: int
+    replan: int
+    wait_steps: int
+    max_steps: int | None
     out: Path
     resume: bool
     overwrite: bool
@@ -312,7 +326,7 @@ class SweepArgs:
         """The keys that define the run (stored in run.json, compared on --resume)."""
         keys = (
             "omega suites trials guidance policy prior heads flow_mode schedule omega_start "
-            "schedule_reverse seed chunk_size"
+            "schedule_reverse seed chunk_size replan wait_steps max_steps"
         ).split()
         return to_jsonable({k: getattr(self, k) for k in keys})
 
@@ -433,6 +447,12 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
         )
     if not math.isfinite(args.omega_start) or args.omega_start < 0:
         raise SweepArgError(f"--omega-start {args.omega_start} must be finite and >= 0.")
+    if args.replan < 1:
+        raise SweepArgError(f"--replan {args.replan} must be >= 1.")
+    if args.wait_steps < 0:
+        raise SweepArgError(f"--wait-steps {args.wait_steps} must be >= 0.")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise SweepArgError(f"--max-steps {args.max_steps} must be >= 1 (or left out).")
     paths = {}
     for flag in ("policy", "prior"):
         value = getattr(args, flag)
@@ -458,6 +478,9 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
         schedule_reverse=bool(args.schedule_reverse),
         seed=int(args.seed),
         chunk_size=int(args.chunk_size),
+        replan=int(args.replan),
+        wait_steps=int(args.wait_steps),
+        max_steps=None if args.max_steps is None else int(args.max_steps),
         out=Path(args.out),
         resume=bool(args.resume),
         overwrite=bool(args.overwrite),

@@ -3,10 +3,14 @@
 - a vmapped omega sweep gives, trial for trial, what a loop over omega gives, from one compile;
 - trials sharded over 4 (forced host CPU) devices give what one device gives;
 - omega actually reaches the policy (different omegas give different rollouts), so the two
-  checks above compare something that can differ.
+  checks above compare something that can differ;
+- tasks of one bucket with different horizons share the program, each trial counting only up to
+  its own horizon (task 0 is given an 8-step horizon here, task 1 keeps LIBERO's 220).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import numpy as np
@@ -18,6 +22,7 @@ from mjx_cf.evaluate.sweep import Unit, guided_apply_for, policies_for
 from mjx_cf.scenes.registry import get_suite
 
 OMEGAS = (0.0, 1.0, 2.5)
+SHORT = 8
 CFG = RolloutConfig(max_steps=60, wait_steps=2, replan=4)
 FIELDS = (
     "first_touched",
@@ -42,7 +47,8 @@ class CountingApply:
 
 @pytest.fixture(scope="module")
 def setup():
-    tasks = get_suite("libero_cf_spatial")[:2]
+    t0, t1 = get_suite("libero_cf_spatial")[:2]
+    tasks = [dataclasses.replace(t0, max_steps=SHORT), t1]
     (batch,) = make_trials(tasks, trials=2, omegas=OMEGAS)
     cond, uncond = policies_for("l1", "va", None, None)
     unit = Unit("l1", "va", batch, cond, uncond, 0, 1)
@@ -108,3 +114,14 @@ def test_run_chunk_rejects_misshaped_omega(single):
     ev = single[0]
     with pytest.raises(ValueError, match="one per trial"):
         ev.run_chunk(None, np.arange(2), 2, omega=np.zeros(3))
+
+
+def test_each_trial_stops_counting_at_its_own_horizon(setup, single):
+    batch, _, _ = setup
+    _, swept, _, _, _ = single
+    assert batch.max_steps == 220 and list(batch.horizons) == [SHORT, 220]  # one batch, one compile
+    step = np.asarray(swept.first_touch_step)
+    short, long = batch.task_index == 0, batch.task_index == 1
+    last = CFG.wait_steps + SHORT  # env steps count the no-op wait too
+    assert (step[short] <= last).all()  # -1 (none) or a touch within the horizon
+    assert (step[long] > last).any(), "no touch after the short horizon: the check would not bind"

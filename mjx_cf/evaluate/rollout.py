@@ -5,8 +5,10 @@ A trial is (task params, instruction tokens, rng, omega). The rollout runs LIBER
 action chunk f32[H, 7] of which the first `replan` actions are executed, for `max_steps` control
 steps in all; the env's done mask freezes the metrics once a faithful or biased goal holds.
 
-Static: env (bucket), max_steps, wait_steps, replan. Traced: everything a trial carries, and the
-policy parameters (passed as an argument, so new checkpoints never recompile).
+Static: env (bucket), max_steps (the longest horizon of the batch), wait_steps, replan. Traced:
+everything a trial carries — including its own horizon (`horizon <= max_steps`: past it the
+trial counts as done, so its metrics freeze; tasks of one bucket with different LIBERO horizons
+share one program) — and the policy parameters (an argument: new checkpoints never recompile).
 """
 
 from __future__ import annotations
@@ -61,15 +63,24 @@ def make_rollout(env: Env, guided_apply: GuidedApply, cfg: RolloutConfig):
         progress = (state.step.astype(jnp.float32) - cfg.wait_steps) / cfg.max_steps
         touched = state.metrics.first_touched >= 0
         return guided_apply(
-            params, _expand(obs), tokens[None], key, jnp.reshape(omega, (1,)), progress[None], touched[None]
+            params,
+            _expand(obs),
+            tokens[None],
+            key,
+            jnp.reshape(omega, (1,)),
+            progress[None],
+            touched[None],
         )[0]
 
-    def rollout(params, task, tokens, rng, omega) -> Metrics:
+    def rollout(params, task, tokens, rng, omega, horizon=None) -> Metrics:
+        horizon = cfg.max_steps if horizon is None else horizon
         k_reset, k_policy = jax.random.split(rng)
         state = env.reset(task, k_reset)
         shape = jax.eval_shape(query, params, state, tokens, k_policy, omega).shape
         if shape[0] < cfg.replan:
-            raise ValueError(f"policy chunk length {shape[0]} < replan {cfg.replan}; lower --replan")
+            raise ValueError(
+                f"policy chunk length {shape[0]} < replan {cfg.replan}; lower --replan"
+            )
 
         def body(carry, t):
             s, chunk = carry
@@ -81,9 +92,12 @@ def make_rollout(env: Env, guided_apply: GuidedApply, cfg: RolloutConfig):
                 lambda: chunk,
             )
             a = jnp.where(i >= 0, chunk[jnp.maximum(i, 0) % cfg.replan], noop)
+            s = s.replace(done=s.done | (i >= horizon))  # past its own horizon: metrics frozen
             return (env.step(s, a), chunk), None
 
-        (state, _), _ = jax.lax.scan(body, (state, jnp.zeros(shape, jnp.float32)), jnp.arange(total))
+        (state, _), _ = jax.lax.scan(
+            body, (state, jnp.zeros(shape, jnp.float32)), jnp.arange(total)
+        )
         return state.metrics
 
     return rollout
@@ -96,17 +110,18 @@ def make_expert_rollout(env: Env, cfg: RolloutConfig, row: int = 0):
     """
     from mjx_cf.expert.expert import expert_action
 
-    def rollout(task, rng) -> Metrics:
+    def rollout(task, rng, horizon=None) -> Metrics:
+        horizon = cfg.max_steps if horizon is None else horizon
         state = env.reset(task, rng)
         if cfg.wait_steps:
             noop = jnp.tile(jnp.asarray(NOOP, jnp.float32), (cfg.wait_steps, 1))
             state, _ = jax.lax.scan(lambda s, a: (env.step(s, a), None), state, noop)
-        state, _ = jax.lax.scan(
-            lambda s, _: (env.step(s, expert_action(env, s, row)), None),
-            state,
-            None,
-            length=cfg.max_steps,
-        )
+
+        def body(s, i):
+            s = s.replace(done=s.done | (i >= horizon))
+            return env.step(s, expert_action(env, s, row)), None
+
+        state, _ = jax.lax.scan(body, state, jnp.arange(cfg.max_steps))
         return state.metrics
 
     return rollout

@@ -11,6 +11,7 @@ policy noise (paired comparisons), and a trial's result is independent of the ba
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Iterator, Sequence
 
 import jax
@@ -36,7 +37,12 @@ class TrialBatch:
     task_index: np.ndarray  # i32[N] index into tasks
     trial: np.ndarray  # i32[N] trial number within its task
     omega: np.ndarray  # f32[N]
-    max_steps: int
+    max_steps: int  # the longest horizon of the batch's tasks (static: the scan length)
+
+    @property
+    def horizons(self) -> np.ndarray:
+        """i32[num_tasks] each task's own horizon (traced; <= max_steps)."""
+        return np.asarray([t.max_steps for t in self.tasks], np.int32)
 
 
 def group_by_bucket(tasks: Sequence[TaskSpec]) -> list[tuple[sc_compile.BucketKey, list[TaskSpec]]]:
@@ -61,29 +67,29 @@ def make_trials(
     omegas: Sequence[float],
     instruction_override: Callable[[TaskSpec], str] | None = None,
 ) -> list[TrialBatch]:
-    """One TrialBatch per (bucket, max_steps): every task x trial x omega, omega fastest."""
+    """One TrialBatch per topology bucket: every task x trial x omega, omega fastest.
+
+    Tasks of a bucket with different horizons share the batch (one compile): the scan runs the
+    longest horizon and each trial stops counting at its own (`TrialBatch.horizons`).
+    """
     batches = []
-    for key, group in group_by_bucket(tasks):
+    for key, sub in group_by_bucket(tasks):
         scene = sc_compile.build_scene(key)
-        for max_steps in sorted({t.max_steps for t in group}):
-            sub = [t for t in group if t.max_steps == max_steps]
-            params = sc_compile.stack_params(
-                [sc_compile.task_params(scene, t, t.index) for t in sub]
+        params = sc_compile.stack_params([sc_compile.task_params(scene, t, t.index) for t in sub])
+        text = [instruction_override(t) if instruction_override else t.instruction for t in sub]
+        nt, no = len(sub), len(omegas)
+        batches.append(
+            TrialBatch(
+                scene=scene,
+                tasks=tuple(sub),
+                params=params,
+                tokens=tokenize_batch(text),
+                task_index=np.repeat(np.arange(nt, dtype=np.int32), trials * no),
+                trial=np.tile(np.repeat(np.arange(trials, dtype=np.int32), no), nt),
+                omega=np.tile(np.asarray(omegas, np.float32), nt * trials),
+                max_steps=max(t.max_steps for t in sub),
             )
-            text = [instruction_override(t) if instruction_override else t.instruction for t in sub]
-            nt, no = len(sub), len(omegas)
-            batches.append(
-                TrialBatch(
-                    scene=scene,
-                    tasks=tuple(sub),
-                    params=params,
-                    tokens=tokenize_batch(text),
-                    task_index=np.repeat(np.arange(nt, dtype=np.int32), trials * no),
-                    trial=np.tile(np.repeat(np.arange(trials, dtype=np.int32), no), nt),
-                    omega=np.tile(np.asarray(omegas, np.float32), nt * trials),
-                    max_steps=max_steps,
-                )
-            )
+        )
     return batches
 
 
@@ -113,21 +119,39 @@ class Evaluator:
         params_all = batch.params
         tokens_all = jnp.asarray(batch.tokens)
         global_index = jnp.asarray(np.array([t.index for t in batch.tasks], np.int32))
+        horizons = jnp.asarray(batch.horizons)
         if expert_row is None:
             rollout = make_rollout(env, guided_apply, rollout_cfg)
 
             def one(policy_params, ti, trial, omega):
                 task = jax.tree.map(lambda x: x[ti], params_all)
                 rng = trial_rng(seed, global_index[ti], trial)
-                return rollout(policy_params, task, tokens_all[ti], rng, omega)
+                return rollout(policy_params, task, tokens_all[ti], rng, omega, horizons[ti])
         else:
             rollout = make_expert_rollout(env, rollout_cfg, expert_row)
 
             def one(policy_params, ti, trial, omega):
                 task = jax.tree.map(lambda x: x[ti], params_all)
-                return rollout(task, trial_rng(seed, global_index[ti], trial))
+                return rollout(task, trial_rng(seed, global_index[ti], trial), horizons[ti])
 
         self._fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+        self._compiled: dict[int, object] = {}
+
+    def padded_size(self, chunk_size: int) -> int:
+        """The compiled batch size of a chunk: chunk_size rounded up to the device count."""
+        return -(-chunk_size // self.num_devices) * self.num_devices
+
+    def compile(self, policy_params, chunk_size: int) -> float:
+        """Compiles the chunk program ahead of time (thread-safe: a sweep compiles its programs
+        in parallel threads); returns the seconds it took."""
+        t0 = time.time()
+        size = self.padded_size(chunk_size)
+        specs = [
+            jax.ShapeDtypeStruct((size,), dt, sharding=self.sharding)
+            for dt in (jnp.int32, jnp.int32, jnp.float32)
+        ]
+        self._compiled[size] = self._fn.lower(policy_params, *specs).compile()
+        return time.time() - t0
 
     def run_chunk(self, policy_params, sel: np.ndarray, chunk_size: int, omega=None):
         """Metrics (host numpy) of trials `sel` (indices into the batch), padded to chunk_size.
@@ -137,16 +161,18 @@ class Evaluator:
         """
         b = self.batch
         n = len(sel)
-        size = -(-chunk_size // self.num_devices) * self.num_devices
+        size = self.padded_size(chunk_size)
         pad = np.concatenate([sel, np.full(size - n, sel[-1])])
         om = b.omega if omega is None else np.asarray(omega, np.float32)
         if om.shape != b.omega.shape:
-            raise ValueError(f"omega has shape {om.shape}; expected {b.omega.shape} (one per trial)")
+            raise ValueError(
+                f"omega has shape {om.shape}; expected {b.omega.shape} (one per trial)"
+            )
         args = [
-            jax.device_put(jnp.asarray(x[pad]), self.sharding)
-            for x in (b.task_index, b.trial, om)
+            jax.device_put(np.asarray(x[pad], dt), self.sharding)
+            for x, dt in ((b.task_index, np.int32), (b.trial, np.int32), (om, np.float32))
         ]
-        out = self._fn(policy_params, *args)
+        out = self._compiled.get(size, self._fn)(policy_params, *args)
         return jax.tree.map(lambda x: np.asarray(x)[:n], jax.device_get(out))
 
 

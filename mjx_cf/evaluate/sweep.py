@@ -5,14 +5,22 @@ trials (tasks x trials x omega, omega traced) run through ONE compiled program i
 chunks. Single-branch variants (`none`, `vision_only`, `language_only`) ignore omega and run once
 (omega recorded as 1.0). Chunks are numbered globally in plan order, so `--resume` re-runs only
 the chunks without a complete file.
+
+Compiles: the two-branch variants (tf, dropout, va_lora, va) are one program — two parameter sets
+of one architecture stacked and vmapped with ``[instruction, null]`` (tf and dropout stack the VLA
+with itself, which is exactly the training-free branch pair) — so they share one compiled
+evaluator per (bucket, head) and differ only in the params passed to it: a sweep compiles once per
+bucket x head x {single-branch variant, two-branch}.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -21,14 +29,16 @@ import numpy as np
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.evaluate.runner import Evaluator, TrialBatch, make_trials, records
 from mjx_cf.guidance.cag import (
+    PRIOR_VARIANTS,
+    SAME_PARAMS_VARIANTS,
     SINGLE_BRANCH_VARIANTS,
     GuidanceConfig,
-    guidance_params,
     make_guided_apply,
+    stack_params,
 )
 from mjx_cf.policies import checkpoint as ckpt
 from mjx_cf.policies import model as model_lib
-from mjx_cf.scenes.registry import get_suite
+from mjx_cf.scenes.registry import TaskSpec, get_suite
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
 # which bundled checkpoint serves which role, per head
@@ -69,7 +79,9 @@ def bundled_path(role: str, head: str) -> str:
     return str(CHECKPOINT_DIR / BUNDLED[role].format(head=head))
 
 
-def policies_for(head: str, variant: str, policy: str | None, prior: str | None) -> tuple[LoadedPolicy, LoadedPolicy | None]:
+def policies_for(
+    head: str, variant: str, policy: str | None, prior: str | None
+) -> tuple[LoadedPolicy, LoadedPolicy | None]:
     """(conditional policy, unconditional prior or None) for one head and guidance variant."""
     role = "vla_dropout" if variant == "dropout" else "vla"
     cond = _load(policy or bundled_path(role, head))
@@ -85,7 +97,9 @@ def policies_for(head: str, variant: str, policy: str | None, prior: str | None)
             )
     for p in (cond, uncond):
         if p is not None and p.config.head != head:
-            raise PolicyLoadError(f"checkpoint {p.path} has head {p.config.head!r}, but --head asks for {head!r}")
+            raise PolicyLoadError(
+                f"checkpoint {p.path} has head {p.config.head!r}, but --head asks for {head!r}"
+            )
     return cond, uncond
 
 
@@ -114,22 +128,38 @@ def plan(
     tasks = [t for s in suites for t in get_suite(s)]
     units = []
     next_chunk = 0
+    batches: dict[tuple, list[TrialBatch]] = {}  # shared by units: same trials, shared programs
     for head in heads:
         for g in guidance:
             cond, uncond = policies_for(head, g, policy, prior)
-            om = [1.0] if g in SINGLE_BRANCH_VARIANTS else list(omegas)
-            for batch in make_trials(tasks, trials, om):
+            om = (1.0,) if g in SINGLE_BRANCH_VARIANTS else tuple(omegas)
+            if om not in batches:
+                batches[om] = make_trials(tasks, trials, om)
+            for batch in batches[om]:
                 n = -(-len(batch.task_index) // chunk_size)
                 units.append(Unit(head, g, batch, cond, uncond, next_chunk, n))
                 next_chunk += n
     return units
 
 
+TWO_BRANCH_VARIANTS = SAME_PARAMS_VARIANTS + PRIOR_VARIANTS
+
+
+def program_of(variant: str) -> str:
+    """The compiled program a variant runs on: the two-branch variants share 'two_branch'."""
+    return "two_branch" if variant in TWO_BRANCH_VARIANTS else variant
+
+
 def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
-    """(guided_apply, params) of a unit: one fused call per control query."""
+    """(guided_apply, params) of a unit: one fused call per control query.
+
+    Two-branch variants all run as stacked parameter sets (branch 0 = the conditional policy,
+    branch 1 = the prior, or the same VLA for tf/dropout) vmapped with [instruction, null].
+    """
     gd = unit.cond.graphdef
+    two = unit.guidance in TWO_BRANCH_VARIANTS
     gcfg = GuidanceConfig(
-        variant=unit.guidance,
+        variant="va" if two else unit.guidance,
         head=unit.head,
         flow_mode=flow_mode if unit.head == "flow" else "final",
         schedule=schedule,
@@ -146,7 +176,10 @@ def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
         return model_lib.velocity(gd, params, ctx, x_t, t)
 
     guided = make_guided_apply(apply_fn, gcfg, encode_fn, velocity_fn)
-    params = guidance_params(gcfg, unit.cond.params, unit.uncond.params if unit.uncond else None)
+    if two:
+        params = stack_params(unit.cond.params, (unit.uncond or unit.cond).params)
+    else:
+        params = unit.cond.params
 
     def rollout_apply(params, obs, tokens, rng, omega, progress, touched):
         return guided(params, obs, tokens, rng, omega, progress=progress, touched=touched)
@@ -164,27 +197,53 @@ def run(
     flow_mode: str = "final",
     schedule: str = "constant",
     progress=None,
+    compile_workers: int | None = None,
 ) -> dict:
-    """Runs the pending chunks of every unit; returns timing stats."""
-    stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0}
+    """Runs the pending chunks of every unit; returns timing stats.
+
+    Every program the pending chunks need is built first and compiled ahead of time in parallel
+    threads (`compile_workers`, default: the host's cores, at most 8; XLA compiles release the
+    GIL), then the chunks run in plan order.
+    """
+    stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0, "compile_seconds": 0.0}
+    evaluators: dict[tuple, Evaluator] = {}
+    work = []
+    to_compile = []
     for unit in units:
-        todo = [c for c in range(unit.first_chunk, unit.first_chunk + unit.num_chunks) if c in pending]
+        todo = [
+            c for c in range(unit.first_chunk, unit.first_chunk + unit.num_chunks) if c in pending
+        ]
         if not todo:
             continue
         apply, params = guided_apply_for(unit, flow_mode, schedule)
-        ev = Evaluator(unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed)
-        stats["compiles"] += 1
+        key = (id(unit.batch), unit.head, program_of(unit.guidance), unit.cond.config)
+        ev = evaluators.get(key)
+        if ev is None:
+            ev = Evaluator(unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed)
+            evaluators[key] = ev
+            to_compile.append((ev, params, min(chunk_size, len(unit.batch.task_index))))
+        work.append((unit, todo, ev, params))
+    t0 = time.time()
+    workers = compile_workers or min(8, os.cpu_count() or 1)
+    with ThreadPoolExecutor(max(1, min(workers, len(to_compile)))) as ex:
+        list(ex.map(lambda a: a[0].compile(a[1], a[2]), to_compile))
+    stats["compiles"] = len(to_compile)
+    stats["compile_seconds"] = time.time() - t0
+    for unit, todo, ev, params in work:
         n = len(unit.batch.task_index)
         for c in todo:
             k = c - unit.first_chunk
             sel = np.arange(k * chunk_size, min((k + 1) * chunk_size, n))
             t0 = time.time()
-            metrics = ev.run_chunk(params, sel, min(chunk_size, n))  # one shape per unit: one compile
+            metrics = ev.run_chunk(
+                params, sel, min(chunk_size, n)
+            )  # one shape per unit: one compile
             dt = time.time() - t0
             extra = {"head": unit.head, "guidance": unit.guidance}
             recs = records(unit.batch, sel, metrics, extra)
             write_chunk(c, recs)
-            steps = len(sel) * (unit.batch.max_steps + rollout_cfg(unit.batch.max_steps).wait_steps)
+            rc = rollout_cfg(unit.batch.max_steps)
+            steps = len(sel) * (rc.max_steps + rc.wait_steps)
             stats["trials"] += len(sel)
             stats["control_steps"] += steps
             stats["seconds"] += dt

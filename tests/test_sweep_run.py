@@ -1,0 +1,72 @@
+"""`python -m mjx_cf.sweep` end to end, as a user runs it (short horizon): the run writes its
+report and records; a run killed after some chunks continues with `--resume` and ends with the
+same records as an uninterrupted run; the two-branch variants share one compiled program."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from mjx_cf import sweep, sweep_args
+
+ARGS = [
+    "--suite", "libero_cf_spatial", "--trials", "1", "--guidance", "none", "tf", "--omega", "0,2",
+    "--max-steps", "24", "--chunk-size", "8", "--seed", "5",
+]  # fmt: skip
+CHUNKS = 2 + 4  # none: 15 trials (omega 1 only); tf: 15 x 2 omegas = 30 trials; 8 per chunk
+
+
+class Killed(Exception):
+    pass
+
+
+def _rows(run_dir):
+    with open(run_dir / "trials.csv") as f:
+        rows = list(csv.DictReader(f))
+    return sorted(rows, key=lambda r: (r["guidance"], int(r["task_index"]), float(r["omega"]), int(r["seed"])))
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    return tmp_path_factory.mktemp("sweep") / "full"
+
+
+def test_sweep_end_to_end(uninterrupted, capsys):
+    assert sweep.main([*ARGS, "--out", str(uninterrupted)]) == 0
+    printed = capsys.readouterr().out
+    assert "(2 compiled programs;" in printed  # none + one program for every two-branch variant
+    for name in ("results.json", "trials.csv", "report.md", "run.json"):
+        assert (uninterrupted / name).is_file(), name
+    rows = _rows(uninterrupted)
+    assert len(rows) == 15 + 30
+    assert {r["guidance"] for r in rows} == {"none", "tf"}
+
+
+def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "killed"
+    real = sweep_args.ChunkStore.write_chunk
+    written = []
+
+    def write_then_die(self, index, records, meta=None):
+        if len(written) == 3:
+            raise Killed("simulated kill while chunk 4 runs")
+        written.append(index)
+        return real(self, index, records, meta)
+
+    monkeypatch.setattr(sweep_args.ChunkStore, "write_chunk", write_then_die)
+    with pytest.raises(Killed):
+        sweep.main([*ARGS, "--out", str(out)])
+    store = sweep_args.ChunkStore(out)
+    assert sorted(store.completed_chunks()) == sorted(written)  # nothing half-written counts
+    assert not list(out.rglob("*.tmp*"))
+    monkeypatch.setattr(sweep_args.ChunkStore, "write_chunk", real)
+    # the same command without --resume is refused (nothing lost), with --resume it continues
+    assert sweep.main([*ARGS, "--out", str(out)]) == 2
+    assert sweep.main([*ARGS, "--out", str(out), "--resume"]) == 0
+    assert sorted(store.completed_chunks()) == list(range(CHUNKS))
+    assert _rows(out) == _rows(uninterrupted)
+    # a resume with another protocol is refused, naming the key
+    capsys.readouterr()
+    assert sweep.main([*ARGS, "--max-steps", "30", "--out", str(out), "--resume"]) == 2
+    assert "max_steps" in capsys.readouterr().err
