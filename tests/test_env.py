@@ -144,7 +144,10 @@ def test_touch_flags_on_hand_built_states(scene, params):
         np.testing.assert_array_equal(flags_c, expect)
     n = len(qposes)
     ag = touch_agreement(
-        scene, jax.tree.map(lambda x: np.stack([x] * n), task), np.stack(qposes), np.zeros((n, m.nv))
+        scene,
+        jax.tree.map(lambda x: np.stack([x] * n), task),
+        np.stack(qposes),
+        np.zeros((n, m.nv)),
     )
     assert ag.agree == n, ag
 
@@ -170,11 +173,27 @@ def test_predicates_on_hand_built_states(scene, params):
         for k in range(scene.num_slots):
             adr = scene.slot_qpos[k]
             d.qpos[adr : adr + 7] = [0.3 * k - 0.6, 0.35, task.size[k, 2] / 2, 1, 0, 0, 0]
-        d.qpos[scene.slot_qpos[p] : scene.slot_qpos[p] + 7] = [0.1, 0.1, task.size[p, 2] / 2, 1, 0, 0, 0]
+        d.qpos[scene.slot_qpos[p] : scene.slot_qpos[p] + 7] = [
+            0.1,
+            0.1,
+            task.size[p, 2] / 2,
+            1,
+            0,
+            0,
+            0,
+        ]
         d.qpos[scene.slot_qpos[c] : scene.slot_qpos[c] + 7] = [*cookie_xyz, 1, 0, 0, 0]
         mujoco.mj_kinematics(m, d)
         tj = jax.tree.map(jnp.asarray, task)
-        return np.asarray(predicates.evaluate(tj, jnp.asarray(d.xpos), jnp.asarray(d.xmat.reshape(-1, 3, 3)), jnp.asarray(scene.slot_body), jnp.zeros(len(scene.art_names))))
+        return np.asarray(
+            predicates.evaluate(
+                tj,
+                jnp.asarray(d.xpos),
+                jnp.asarray(d.xmat.reshape(-1, 3, 3)),
+                jnp.asarray(scene.slot_body),
+                jnp.zeros(len(scene.art_names)),
+            )
+        )
 
     top = task.size[p, 2] + task.size[c, 2] / 2
     assert holds((0.1, 0.1, top + 0.001))[0]
@@ -192,7 +211,9 @@ def test_nan_action_marks_trial_invalid_without_touching_batch(vreset, vstep, pa
     inv = np.asarray(s_bad.metrics.invalid)
     assert inv.tolist() == [False, True, False, False]
     assert np.all(np.isfinite(np.asarray(s_bad.data.qpos)))
-    np.testing.assert_array_equal(np.asarray(s_bad.data.qpos)[[0, 2, 3]], np.asarray(s_ok.data.qpos)[[0, 2, 3]])
+    np.testing.assert_array_equal(
+        np.asarray(s_bad.data.qpos)[[0, 2, 3]], np.asarray(s_ok.data.qpos)[[0, 2, 3]]
+    )
 
 
 def test_wrong_action_shape_is_a_clear_error(env, vreset, params):
@@ -210,7 +231,9 @@ def test_vmap_equals_loop_and_batch_independence(vreset, vstep, params):
     for i in range(len(TASKS)):
         p1 = jax.tree.map(lambda x, i=i: x[i : i + 1], params)
         single = vstep(vreset(p1, rngs[i : i + 1]), a[i : i + 1])
-        np.testing.assert_allclose(np.asarray(single.data.qpos[0]), np.asarray(batched.data.qpos[i]), atol=1e-5)
+        np.testing.assert_allclose(
+            np.asarray(single.data.qpos[0]), np.asarray(batched.data.qpos[i]), atol=1e-5
+        )
 
 
 def test_expert_solves_faithful_tasks(expert_runs):
@@ -226,3 +249,31 @@ def test_biased_flags_fire_when_expert_does_the_training_task(expert_runs):
     _, biased = expert_runs
     assert np.all(biased.biased_grounding) and np.all(biased.biased_success)
     assert not np.any(biased.faithful_success)
+
+
+def test_touching_an_articulation_grounds_its_fixture(env, scene, vreset, params):
+    """Grounding is on root objects: a drawer touch counts for its cabinet, not for other targets."""
+    cab = scene.fixture_names.index("wooden_cabinet_1")
+    drawers = [k for k in range(len(scene.art_names)) if scene.art_fixture[k] == cab]
+    assert drawers, scene.art_names
+    S, NA = scene.num_slots, len(scene.art_names)
+    cab_target = S + NA + cab
+    np.testing.assert_array_equal(scene.target_root[S + np.asarray(drawers)], cab_target)
+    state = jax.tree.map(
+        lambda x: x[0], vreset(params, jax.random.split(jax.random.PRNGKey(0), len(TASKS)))
+    )
+    targets = np.full_like(np.asarray(state.task.targets), -1)
+    targets[0, 0] = cab_target  # faithful: the cabinet
+    targets[1, 0] = 0  # biased: slot 0
+    state = state.replace(task=state.task.replace(targets=jnp.asarray(targets)))
+    nt = scene.num_targets
+    for touched, want in (
+        (S + drawers[0], (True, False)),
+        (0, (False, True)),
+        (None, (False, False)),
+    ):
+        touch = (
+            jnp.zeros(nt, bool) if touched is None else jnp.zeros(nt, bool).at[touched].set(True)
+        )
+        m = env._update_metrics(state, state.data, touch, jnp.int32(1), jnp.bool_(False))
+        assert (bool(m.faithful_grounding), bool(m.biased_grounding)) == want, touched

@@ -106,7 +106,9 @@ class Env:
         body = task.region_body[reg]
         world = data.xpos[body] + jnp.einsum("sij,sj->si", data.xmat[body], local)
         xy_region, z_surface = world[:, :2], world[:, 2]
-        yaw = task.place_yaw[:, 0] + jax.random.uniform(k_yaw, (S,)) * (task.place_yaw[:, 1] - task.place_yaw[:, 0])
+        yaw = task.place_yaw[:, 0] + jax.random.uniform(k_yaw, (S,)) * (
+            task.place_yaw[:, 1] - task.place_yaw[:, 0]
+        )
         jitter = 0.004 * jax.random.uniform(k_stack, (S, 2), minval=-1.0, maxval=1.0)
         sup = jnp.clip(task.place_support, 0)
         on_obj = task.place_support >= 0
@@ -187,8 +189,16 @@ class Env:
         metrics = metrics.replace(
             faithful_success=metrics.faithful_success | (live & goals[0]),
             biased_success=metrics.biased_success | (live & goals[1]),
-            faithful_success_step=jnp.where(live & goals[0] & (metrics.faithful_success_step < 0), step, metrics.faithful_success_step),
-            biased_success_step=jnp.where(live & goals[1] & (metrics.biased_success_step < 0), step, metrics.biased_success_step),
+            faithful_success_step=jnp.where(
+                live & goals[0] & (metrics.faithful_success_step < 0),
+                step,
+                metrics.faithful_success_step,
+            ),
+            biased_success_step=jnp.where(
+                live & goals[1] & (metrics.biased_success_step < 0),
+                step,
+                metrics.biased_success_step,
+            ),
         )
         return state.replace(data=data, step=step, done=done, metrics=metrics, touch_now=touch)
 
@@ -202,9 +212,14 @@ class Env:
         first_idx = jnp.argmax(touch).astype(jnp.int32)
         grip = data.qpos[self.scene.gripper_qpos[:3]]
 
+        # grounding is on root objects: touching a drawer (an articulation) touches its cabinet
+        root = jnp.asarray(self.scene.target_root)
+        rooted = jnp.zeros(new_touched.shape, jnp.int32).at[root].max(new_touched.astype(jnp.int32))
+        touched_root = new_touched | (rooted > 0)
+
         def hit(targets):
             valid = targets >= 0
-            return jnp.any(valid & new_touched[jnp.clip(targets, 0)])
+            return jnp.any(valid & touched_root[jnp.clip(targets, 0)])
 
         return mt.replace(
             touched=new_touched,
@@ -239,13 +254,23 @@ class Env:
         quat = d.xquat[sc.slot_body]
         yaw = 2 * jnp.arctan2(quat[:, 3], quat[:, 0])
         slot_feat = jnp.concatenate(
-            [pos, jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None], task.size, task.rgb, task.shape, jnp.zeros((S, 1))],
+            [
+                pos,
+                jnp.cos(yaw)[:, None],
+                jnp.sin(yaw)[:, None],
+                task.size,
+                task.rgb,
+                task.shape,
+                jnp.zeros((S, 1)),
+            ],
             axis=1,
         )
         slot_feat = slot_feat * task.present[:, None]
         arts = self.art_state(d)
         fart = jnp.where(
-            jnp.asarray(sc.fixture_art) >= 0, arts[jnp.clip(jnp.asarray(sc.fixture_art), 0)] if len(sc.art_names) else 0.0, 0.0
+            jnp.asarray(sc.fixture_art) >= 0,
+            arts[jnp.clip(jnp.asarray(sc.fixture_art), 0)] if len(sc.art_names) else 0.0,
+            0.0,
         )
         fshape = jnp.zeros((NF, 4)).at[:, 3].set(1.0)
         fquat = d.xquat[sc.fixture_body]

@@ -202,6 +202,7 @@ class Scene:
     art_qpos: np.ndarray  # i32[NA]
     art_range: np.ndarray  # f32[NA, 2]
     art_body: np.ndarray  # i32[NA]
+    art_fixture: np.ndarray  # i32[NA] the fixture each articulation belongs to
     articulations: tuple[templates.Articulation, ...]  # handle geometry etc. (the expert reads it)
     fixed_regions: tuple[templates.Region, ...]  # regions defined by fixtures (static)
 
@@ -212,6 +213,16 @@ class Scene:
     @property
     def num_targets(self) -> int:
         return self.num_slots + len(self.art_names) + len(self.fixture_names)
+
+    @property
+    def target_root(self) -> np.ndarray:
+        """i32[num_targets] each touch target's root object: itself, or for an articulation (a
+        drawer, a door, a knob) its fixture — touching a drawer touches the cabinet, as the
+        reference's "root body of the subject" rule says."""
+        s, na = self.num_slots, len(self.art_names)
+        root = np.arange(self.num_targets, dtype=np.int32)
+        root[s : s + na] = s + na + self.art_fixture
+        return root
 
 
 def _bucket_categories(key: BucketKey) -> dict[str, str]:
@@ -304,6 +315,9 @@ def build_scene(key: BucketKey) -> Scene:
         for bname in fb.bodies:
             sel = (mj_model.geom_bodyid == bid(bname)) & (geom_owner < 0)
             geom_owner[sel] = n_s + n_a + k
+    art_fixture = np.array(
+        [k for k, fb in enumerate(fixture_builds) for _ in fb.articulations], np.int32
+    )
     fixture_art = []
     for fb in fixture_builds:
         first = next((i for i, a in enumerate(art) if a in fb.articulations), -1)
@@ -337,6 +351,7 @@ def build_scene(key: BucketKey) -> Scene:
         art_qpos=art_qpos,
         art_range=np.array([[a.lo, a.hi] for a in art], np.float32).reshape(-1, 2),
         art_body=np.array([bid(a.body) for a in art], np.int32),
+        art_fixture=art_fixture,
         articulations=tuple(art),
         fixed_regions=tuple(r for fb in fixture_builds for r in fb.regions),
     )
