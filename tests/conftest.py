@@ -1,6 +1,6 @@
 """Test-session setup.
 
-- Four host CPU devices, so the evaluator's sharding over a device mesh is tested here (on one
+- Eight host CPU devices, so the evaluator's sharding over a device mesh is tested here (on one
   device it is a no-op). Set before JAX is imported by any test module.
 - A persistent compilation cache in a fresh temporary directory: tests that build the same program
   (a sweep and its resumed continuation) compile it once per session.
@@ -9,7 +9,7 @@
 import os
 import tempfile
 
-_FLAG = "--xla_force_host_platform_device_count=4"
+_FLAG = "--xla_force_host_platform_device_count=8"
 if _FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
 

@@ -1,7 +1,7 @@
 """The evaluator's batching contracts, with the bundled checkpoints on two CF-Spatial tasks:
 
 - a vmapped omega sweep gives, trial for trial, what a loop over omega gives, from one compile;
-- trials sharded over 4 (forced host CPU) devices give what one device gives;
+- trials sharded over 8 (forced host CPU) devices give what one device gives;
 - omega actually reaches the policy (different omegas give different rollouts), so the two
   checks above compare something that can differ;
 - tasks of one bucket with different horizons share the program, each trial counting only up to
@@ -96,14 +96,14 @@ def test_omega_reaches_the_policy(setup, single):
     assert any(differs), "omega=0 and omega=2.5 gave identical rollouts"
 
 
-def test_sharded_over_four_devices_equals_one_device(setup, single):
+def test_sharded_over_eight_devices_equals_one_device(setup, single):
     batch, apply, params = setup
-    assert jax.device_count() == 4, "tests/conftest.py forces 4 host devices"
+    assert jax.device_count() == 8, "tests/conftest.py forces 8 host devices"
     ev1, swept, _, _, _ = single
     ev4 = Evaluator(batch, CFG, apply, seed=3)
-    assert ev4.num_devices == 4
+    assert ev4.num_devices == 8
     n = len(batch.task_index)
-    sel = np.arange(n - 1)  # 11 trials: the chunk is padded to 12 = a multiple of the mesh
+    sel = np.arange(n - 1)  # 11 trials: the chunk is padded to 16 = a multiple of the mesh
     m4 = ev4.run_chunk(params, sel, n - 1)
     a, b = _rows(m4, sel), _rows(swept, sel)
     for f in FIELDS:

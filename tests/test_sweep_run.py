@@ -35,7 +35,7 @@ def uninterrupted(tmp_path_factory):
 def test_sweep_end_to_end(uninterrupted, capsys):
     assert sweep.main([*ARGS, "--out", str(uninterrupted)]) == 0
     printed = capsys.readouterr().out
-    assert "(2 compiled programs;" in printed  # none + one program for every two-branch variant
+    assert "(2 compiled programs," in printed  # none + one program for every two-branch variant
     for name in ("results.json", "trials.csv", "report.md", "run.json"):
         assert (uninterrupted / name).is_file(), name
     rows = _rows(uninterrupted)
