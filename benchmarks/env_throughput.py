@@ -56,7 +56,12 @@ def bench_mjx(env: Env, params, batch: int, steps: int) -> dict:
     t0 = time.perf_counter()
     jax.block_until_ready(run(tp, rngs))
     dt = time.perf_counter() - t0
-    return {"batch": batch, "seconds": dt, "compile_s": compile_s, "control_steps_per_s": batch * steps / dt}
+    return {
+        "batch": batch,
+        "seconds": dt,
+        "compile_s": compile_s,
+        "control_steps_per_s": batch * steps / dt,
+    }
 
 
 def bench_c(scene: C.Scene, params, batch: int, steps: int, threads: int) -> dict:
@@ -101,7 +106,9 @@ def main(argv=None) -> int:
     ap.add_argument("--suite", default="libero_cf_spatial")
     ap.add_argument("--batches", default="1,16,64,256")
     ap.add_argument("--steps", type=int, default=20, help="control steps per timed call")
-    ap.add_argument("--c-batch", type=int, default=None, help="batch for mujoco.rollout (default: largest)")
+    ap.add_argument(
+        "--c-batch", type=int, default=None, help="batch for mujoco.rollout (default: largest)"
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     tasks = get_suite(args.suite)
@@ -116,11 +123,20 @@ def main(argv=None) -> int:
     dev = jax.devices()[0]
     out = {
         "benchmark": "env_throughput",
-        "command": " ".join(["python -m benchmarks.env_throughput", *(argv if argv is not None else sys.argv[1:])]),
+        "command": " ".join(
+            ["python -m benchmarks.env_throughput", *(argv if argv is not None else sys.argv[1:])]
+        ),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "device": f"{dev.platform}:{dev.device_kind}",
-        "host": {"cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()},
-        "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version()},
+        "host": {
+            "cpu_count": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(),
+        },
+        "versions": {
+            "jax": jax.__version__,
+            "mujoco": mujoco.__version__,
+            "python": platform.python_version(),
+        },
         "suite": args.suite,
         "bucket": key.name,
         "substeps": C.SUBSTEPS,
@@ -128,7 +144,9 @@ def main(argv=None) -> int:
         "mjx": rows,
         "c_mujoco": c,
     }
-    print(f"# env throughput, {args.suite} bucket {key.name}, device {out['device']}, {out['date']}")
+    print(
+        f"# env throughput, {args.suite} bucket {key.name}, device {out['device']}, {out['date']}"
+    )
     print(f"{'batch':>7s} {'MJX ctrl steps/s':>17s} {'compile s':>10s}")
     for r in rows:
         print(f"{r['batch']:7d} {r['control_steps_per_s']:17,.0f} {r['compile_s']:10.1f}")

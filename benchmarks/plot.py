@@ -1,0 +1,85 @@
+"""Throughput (and memory) vs batch size from benchmark JSON files, as PNG.
+
+    python -m benchmarks.plot benchmarks/results/cag_step_*.json benchmarks/results/env_throughput_*.json \
+        --out benchmarks/results/throughput_vs_batch.png
+
+Reads `cag_step` JSON (one line per variant/head: control steps/s vs batch, and memory per batch)
+and `env_throughput` JSON (the env alone). Each file's device is in its legend label.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _series(doc: dict) -> tuple[dict, dict]:
+    """({label: [(batch, steps/s)]}, {label: [(batch, MiB)]}) of one benchmark document."""
+    dev = doc.get("device", "?").split(":")[-1]
+    thr, mem = {}, {}
+    if doc.get("benchmark") == "cag_step":
+        for e in doc.get("batches", []):
+            for name, v in e["variants"].items():
+                thr.setdefault(f"{name} ({dev})", []).append((e["batch"], v["control_steps_per_s"]))
+            peak = e.get("peak_bytes") or (e.get("rollout_program_memory") or {}).get("total_bytes")
+            if peak:
+                kind = "peak" if e.get("peak_bytes") else "XLA estimate"
+                mem.setdefault(f"{kind} ({dev})", []).append((e["batch"], peak / 2**20))
+    elif doc.get("benchmark") == "env_throughput":
+        thr[f"env_throughput ({dev})"] = [
+            (r["batch"], r["control_steps_per_s"]) for r in doc["mjx"]
+        ]
+    return thr, mem
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("json", nargs="+")
+    ap.add_argument("--out", default="benchmarks/results/throughput_vs_batch.png")
+    args = ap.parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    thr, mem = {}, {}
+    for p in args.json:
+        t, m = _series(json.loads(Path(p).read_text()))
+        thr.update(t)
+        mem.update(m)
+    if not thr:
+        raise SystemExit("no cag_step or env_throughput data in the given files")
+    fig, axes = plt.subplots(1, 2 if mem else 1, figsize=(12 if mem else 7, 4.5), squeeze=False)
+    ax = axes[0, 0]
+    for label, pts in sorted(thr.items()):
+        pts = sorted(pts)
+        ax.plot([b for b, _ in pts], [s for _, s in pts], marker="o", label=label)
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("batch (concurrent trials)")
+    ax.set_ylabel("control steps / s")
+    ax.set_title("throughput vs batch")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    if mem:
+        ax = axes[0, 1]
+        for label, pts in sorted(mem.items()):
+            pts = sorted(pts)
+            ax.plot([b for b, _ in pts], [s for _, s in pts], marker="s", label=label)
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_xlabel("batch (concurrent trials)")
+        ax.set_ylabel("MiB")
+        ax.set_title("memory vs batch (rollout program)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=120)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
