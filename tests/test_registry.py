@@ -504,4 +504,3 @@ def test_cli_list_and_errors(capsys):
     assert cli_main(["list"]) == 0
     out = capsys.readouterr().out
     assert all(s in out for s in R.list_suites())
-

@@ -27,5 +27,10 @@ def test_bad_input_is_one_clear_error_and_writes_nothing(tmp_path, capsys, argv,
 
 def test_suite_aliases_name_the_canonical_suites(tmp_path, capsys):
     # a valid alias passes the name check and fails later, on the omega (nothing written)
-    assert sweep.main(["--suite", "cf_spatial,cf_focused", "--omega", "x", "--out", str(tmp_path / "r")]) == 2
+    assert (
+        sweep.main(
+            ["--suite", "cf_spatial,cf_focused", "--omega", "x", "--out", str(tmp_path / "r")]
+        )
+        == 2
+    )
     assert "not a number" in capsys.readouterr().err

@@ -21,7 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mjx_cf.data", description=__doc__.split("\n")[0])
     ap.add_argument("corpus", choices=("pretrain", "finetune"))
     ap.add_argument("--out", required=True, help="dataset directory to create")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="DataConfig overrides")
+    ap.add_argument(
+        "--set", nargs="*", default=[], metavar="KEY=VALUE", help="DataConfig overrides"
+    )
     ap.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     args = ap.parse_args(argv)
     try:

@@ -37,7 +37,9 @@ def raw_contacts(data: mjx.Data) -> tuple[jax.Array, jax.Array]:
     return contact.geom, contact.dist
 
 
-def finger_touch(data: mjx.Data, geom_owner: np.ndarray, finger_geoms: np.ndarray, num_targets: int) -> jax.Array:
+def finger_touch(
+    data: mjx.Data, geom_owner: np.ndarray, finger_geoms: np.ndarray, num_targets: int
+) -> jax.Array:
     """bool[num_targets]: which touch targets a finger is in contact with now.
 
     Args:
@@ -72,11 +74,15 @@ def finger_touch_per_finger(data: mjx.Data, geom_owner, finger_geoms, num_target
         other = jnp.where(f0, geom[:, 1], geom[:, 0])
         tgt = jnp.where(other >= 0, owner[jnp.clip(other, 0)], -1)
         hit = active & (f0 | f1) & (tgt >= 0)
-        rows.append(jnp.zeros(num_targets, bool).at[jnp.where(hit, tgt, num_targets)].set(True, mode="drop"))
+        rows.append(
+            jnp.zeros(num_targets, bool).at[jnp.where(hit, tgt, num_targets)].set(True, mode="drop")
+        )
     return jnp.stack(rows)
 
 
-def finger_touch_c(mj_model: mujoco.MjModel, mj_data: mujoco.MjData, geom_owner, finger_geoms, num_targets) -> np.ndarray:
+def finger_touch_c(
+    mj_model: mujoco.MjModel, mj_data: mujoco.MjData, geom_owner, finger_geoms, num_targets
+) -> np.ndarray:
     """The same flags from C MuJoCo's contact list (the reference the MJX accessor is checked against)."""
     out = np.zeros(num_targets, bool)
     fingers = set(int(g) for g in finger_geoms)

@@ -89,7 +89,9 @@ def evaluate_each(task: TaskParams, xpos, xmat, slot_body, art_state) -> jax.Arr
         )
         return results[op]
 
-    return jax.vmap(jax.vmap(one))(task.pred_op, task.pred_subj, task.pred_target_slot, task.pred_target_region)
+    return jax.vmap(jax.vmap(one))(
+        task.pred_op, task.pred_subj, task.pred_target_slot, task.pred_target_region
+    )
 
 
 assert OPS[1:] == ("on", "in", "open", "close", "turnon", "turnoff")

@@ -204,7 +204,9 @@ def _parse_value(text: str, annotation: Any, key: str):
         raise ConfigError(f"{key} expects a bool (true/false), got {text!r}")
     if origin is tuple:  # tuple[T, ...] from "a,b,c"
         (item_type, *_rest) = typing.get_args(annotation) or (str,)
-        return tuple(_parse_value(part.strip(), item_type, key) for part in text.split(",") if part.strip())
+        return tuple(
+            _parse_value(part.strip(), item_type, key) for part in text.split(",") if part.strip()
+        )
     if annotation in (int, float):
         try:
             value = float(text) if annotation is float else int(float(text))
