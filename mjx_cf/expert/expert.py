@@ -21,6 +21,9 @@ Primitives:
             microwave) are entered horizontally, the grasped handle pointing out, and left the same
             way.
             A flat object too wide to grasp (the plate) is pushed with closed fingers instead.
+            A subject too tall to be `in` its region standing (its centre would stay above the
+            region's box: a wine bottle in a drawer, which could not be closed over it either) is
+            stood at the near end of the region's long axis and pushed over along it.
   open      drawer: hook the closed fingers behind the handle bar and pull it out.
   close     drawer: push the handle bar in; door: push its outer face along its arc.
   turnon /  grasp the knob bar and turn it with the gripper's yaw.
@@ -384,6 +387,20 @@ def _destination(env: Env, state: State, st: _Static, k, row):
     spot = spot + fwd * g_out * jnp.maximum(
         half_out - jnp.max(_footprint(task, st, s)) / 2 - 0.008, 0.0
     )
+    # too tall to be `in` the region standing: its centre would stay above the region's box (a wine
+    # bottle in a drawer, which could not close over it either). Stand it at the near end of the
+    # region's long horizontal axis, to be pushed over along that axis (`_tip`): lying, its centre
+    # lands near the middle.
+    h_s = task.size[s, 2]
+    lay = is_in & (t_slot < 0) & ~entry & (surface_r + h_s / 2 > c[2] + half[2] + 1e-3)
+    long_x = half[0] >= half[1]
+    ax = rmat @ jnp.where(long_x, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
+    ax = ax.at[2].set(0.0)
+    ax = ax / jnp.maximum(jnp.linalg.norm(ax), 1e-6)
+    ax = jnp.where(ax[0] < 0, -ax, ax)  # pushed away from the robot (it stands at -x)
+    half_long = jnp.where(long_x, half[0], half[1])
+    stand = half_long - jnp.max(_footprint(task, st, s)) / 2 - 0.004
+    spot = jnp.where(lay, spot + ax * ((c - spot) @ ax - jnp.maximum(stand, 0.0)), spot)
 
     # orientation: fit narrow fixture / basket regions; several subjects: short axis along the spots
     _, smat = _slot_pose(env, state, s)
@@ -436,6 +453,8 @@ def _destination(env: Env, state: State, st: _Static, k, row):
         oriented=oriented,
         grasp_yaw=yaw_s + off,
         in_slot=(t_slot < 0) & is_in & jnp.any(jnp.asarray(env.scene.slot_body) == rb),
+        lay=lay,
+        tip_dir=ax,
     )
 
 
@@ -607,6 +626,55 @@ def _push(env: Env, state: State, st: _Static, k, row):
     return jnp.where(behind, a_push, a_go)
 
 
+def _tip(env: Env, state: State, st: _Static, k, row, dst):
+    """(tipping, action): whether the subject of predicate k stands, let go, where its destination
+    has it pushed over (`dst["lay"]`), and the action pushing its top along `dst["tip_dir"]` with
+    the closed fingers (their closing axis along the push: one finger leads, so the push never
+    reads as a grasp)."""
+    task = state.task
+    qg = state.data.qpos[env.scene.gripper_qpos]
+    ee, yaw = qg[:3], qg[3]
+    s = jnp.clip(task.pred_subj[row, k], 0)
+    p, mat = _slot_pose(env, state, s)
+    h = task.size[s, 2]
+    dirn = dst["tip_dir"][:2]
+    perp = jnp.stack([-dirn[1], dirn[0]])
+    bh = task.geom_size[jnp.asarray(st.base_geom)[s]]
+    a = jnp.abs(dirn @ mat[:2, 0]) * bh[0] + jnp.abs(dirn @ mat[:2, 1]) * bh[1]
+    bottom = p - mat[:, 2] * h / 2
+    top = p + mat[:, 2] * h / 2
+    standing = jnp.abs(mat[2, 2]) > 0.5
+    at_spot = (jnp.linalg.norm(bottom[:2] - dst["xy"]) < 0.025) & (
+        bottom[2] < dst["surface"] + 0.02
+    )
+    push_z = dst["surface"] + h - 0.025
+    lead = 2 * gripper.FINGER_HALF[0]  # closed fingers: the leading one's face from the grip point
+    pre = jnp.concatenate([top[:2] - dirn * (a + lead + 0.015), push_z[None]])
+    push_yaw = jnp.arctan2(dirn[1], dirn[0])
+    rel = ee[:2] - top[:2]
+    along, side = rel @ dirn, rel @ perp
+    behind = (
+        (along < -a + 0.005)
+        & (along > -(a + lead + 0.04))
+        & (jnp.abs(side) < 0.02)
+        & (jnp.abs(ee[2] - push_z) < 0.015)
+    )
+    dyaw = _in_range(yaw, _wrap_half_turn(push_yaw - yaw), jnp.pi)
+    pushing = jnp.concatenate([ee[:2] + dirn * 0.015 - perp * side, push_z[None]])
+    a_push = _act(ee, pushing, dyaw, CLOSE_CMD, 0.3)
+    safe = jnp.maximum(top[2] + 0.03, _clear_z(env, state))
+    a_go, _ = _approach(ee, yaw, pre, push_yaw, safe, XY_TOL, CLOSE_CMD)
+    # fingers still open around the subject (just let go): keep them open until clear of it
+    opening = (qg[4] + qg[5]) / (2 * gripper.FINGER_OPEN)
+    around = (jnp.linalg.norm(ee[:2] - p[:2]) < a + 0.03) & (
+        ee[2] - gripper.FINGER_TIP_BELOW_GRIP < top[2] + 0.005
+    )
+    a_go = a_go.at[6].set(jnp.where((opening > 0.3) & around, OPEN_CMD, CLOSE_CMD))
+    t0, t1 = state.touch_now[0, s], state.touch_now[1, s]
+    tipping = dst["lay"] & standing & at_spot & ~(t0 & t1)
+    return tipping, jnp.where(behind, a_push, a_go)
+
+
 # ------------------------------------------------------------------------------ articulations
 
 
@@ -729,7 +797,8 @@ def expert_action(env: Env, state: State, row=0) -> jax.Array:
     retreat = _act(ee, ee + jnp.array([0.0, 0.0, 0.05]), 0.0, OPEN_CMD)
 
     # objects: pick, carry, place (or push)
-    a_pick = _pick(env, state, st, s, _destination(env, state, st, k, row))
+    dst = _destination(env, state, st, k, row)
+    a_pick = _pick(env, state, st, s, dst)
     a_carry = _carry(env, state, st, k, row)
     hg = jnp.asarray(st.handle_geom)[s]
     fp = _footprint(task, st, s)
@@ -739,6 +808,9 @@ def expert_action(env: Env, state: State, row=0) -> jax.Array:
         & (jnp.min(fp) > 2 * gripper.FINGER_OPEN - 0.01)
     )
     a_obj = jnp.where(pushable, _push(env, state, st, k, row), jnp.where(grasped, a_carry, a_pick))
+    # a subject too tall to stand in its region, put down at its spot there: push it over
+    tipping, a_tip = _tip(env, state, st, k, row, dst)
+    a_obj = jnp.where(tipping, a_tip, a_obj)
     if not na:
         return jnp.where(all_done, retreat, a_obj).astype(jnp.float32)
 
