@@ -106,8 +106,12 @@ def test_sharded_over_eight_devices_equals_one_device(setup, single):
     sel = np.arange(n - 1)  # 11 trials: the chunk is padded to 16 = a multiple of the mesh
     m4 = ev4.run_chunk(params, sel, n - 1)
     a, b = _rows(m4, sel), _rows(swept, sel)
+    # discrete outcomes exactly; grasp positions to 0.1 mm: per-device batch shapes differ (2 vs 12
+    # trials), and XLA's vectorization of float32 sums differs with them (seen: 9e-6 m)
     for f in FIELDS:
-        np.testing.assert_allclose(a[f], b[f], rtol=0, atol=1e-6, err_msg=f)
+        np.testing.assert_allclose(
+            a[f], b[f], rtol=0, atol=1e-4 if f == "grasp_pos" else 0, err_msg=f
+        )
 
 
 def test_run_chunk_rejects_misshaped_omega(single):

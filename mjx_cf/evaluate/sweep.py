@@ -38,7 +38,7 @@ from mjx_cf.guidance.cag import (
 )
 from mjx_cf.policies import checkpoint as ckpt
 from mjx_cf.policies import model as model_lib
-from mjx_cf.scenes.registry import TaskSpec, get_suite
+from mjx_cf.scenes.registry import get_suite
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
 # which bundled checkpoint serves which role, per head

@@ -4,6 +4,8 @@
   dashed, Wilson bands, the ``none`` baseline as dotted horizontal lines (paper Fig. 5).
 * ``plot_grasp_heatmaps``: 2-D histograms of grasp positions (x, y, table frame) per
   instruction, one figure per scene and guidance setting (paper Fig. 3a).
+* ``plot_grasp_panels``: the same heatmaps for given, labelled groups of trials in one figure
+  (e.g. training / counterfactual / empty instruction on one scene, paper Fig. 2a).
 """
 
 from __future__ import annotations
@@ -148,35 +150,69 @@ def plot_grasp_heatmaps(
     paths = []
     for scene, head, guidance, omega in keys[:max_figures]:
         panels = groups[(scene, head, guidance, omega)]
-        pts = np.array([p for v in panels.values() for p in v], dtype=float)
-        lo, hi = pts.min(0) - 0.02, pts.max(0) + 0.02
-        pad = np.maximum(0.0, 0.1 - (hi - lo)) / 2  # at least 10 cm wide
-        lo, hi = lo - pad, hi + pad
-        cols = min(len(panels), 4)
-        rows = math.ceil(len(panels) / cols)
-        fig = _figure(max(3.6, 3.0 * cols), 3.0 * rows + 0.6)
-        axes = fig.subplots(rows, cols, squeeze=False)
-        for ax, (instr, xy) in zip(axes.flat, sorted(panels.items()), strict=False):
-            xy = np.asarray(xy)
-            ax.hist2d(
-                xy[:, 0],
-                xy[:, 1],
-                bins=bins,
-                range=[[lo[0], hi[0]], [lo[1], hi[1]]],
-                cmap="viridis",
-            )
-            ax.set_title("\n".join(textwrap.wrap(f"{instr} (n={len(xy)})", 32)), fontsize=8)
-            ax.set_aspect("equal")
-            ax.set_xlabel("x (m)", fontsize=7)
-            ax.set_ylabel("y (m)", fontsize=7)
-            ax.tick_params(labelsize=6)
-        for ax in list(axes.flat)[len(panels) :]:
-            ax.set_axis_off()
         label = omega_label(guidance, omega)
-        fig.suptitle(
-            f"Grasp positions (x, y): {scene}\nhead={head}, guidance={guidance}, ω={label}",
-            fontsize=9,
-        )
+        title = f"Grasp positions (x, y): {scene}\nhead={head}, guidance={guidance}, ω={label}"
+        fig = _grasp_figure(sorted(panels.items()), title, bins)
         name = f"grasp_{slug(scene)}_{slug(head)}_{slug(guidance)}_w{slug(label)}.png"
         paths.append(save_figure(fig, Path(out_dir) / name))
     return paths, max(0, len(keys) - max_figures)
+
+
+def _grasp_figure(panels: Sequence[tuple[str, Sequence]], title: str, bins: int) -> Figure:
+    """One heatmap panel per (label, [(x, y), ...]) on shared axis limits."""
+    pts = np.array([p for _, v in panels for p in v], dtype=float).reshape(-1, 2)
+    if len(pts):
+        lo, hi = pts.min(0) - 0.02, pts.max(0) + 0.02
+    else:
+        lo, hi = np.zeros(2), np.zeros(2)
+    pad = np.maximum(0.0, 0.1 - (hi - lo)) / 2  # at least 10 cm wide
+    lo, hi = lo - pad, hi + pad
+    cols = max(1, min(len(panels), 4))
+    rows = max(1, math.ceil(len(panels) / cols))
+    fig = _figure(max(3.6, 3.0 * cols), 3.0 * rows + 0.6)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    for ax, (instr, xy) in zip(axes.flat, panels, strict=False):
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        ax.hist2d(
+            xy[:, 0],
+            xy[:, 1],
+            bins=bins,
+            range=[[lo[0], hi[0]], [lo[1], hi[1]]],
+            cmap="viridis",
+        )
+        ax.set_title("\n".join(textwrap.wrap(f"{instr} (n={len(xy)})", 32)), fontsize=8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)", fontsize=7)
+        ax.set_ylabel("y (m)", fontsize=7)
+        ax.tick_params(labelsize=6)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_axis_off()
+    fig.suptitle(title, fontsize=9)
+    return fig
+
+
+def plot_grasp_panels(
+    panels: Mapping[str, Iterable[Mapping[str, Any]]],
+    path: str | os.PathLike,
+    *,
+    title: str,
+    bins: int = 20,
+) -> Path:
+    """One PNG with a grasp-position heatmap per labelled group of trial records, in the given
+    order on shared axes (paper Fig. 2a: training, counterfactual and empty instruction on one
+    scene). Trials without a grasp (NaN ``grasp_pos``) are left out of their panel.
+
+    Args:
+        panels: panel label -> trial records.
+        path: the PNG to write.
+        title: figure title.
+        bins: histogram bins per axis.
+
+    Returns:
+        The written path.
+    """
+    xy = []
+    for label, recs in panels.items():
+        pts = [tuple(r["grasp_pos"][:2]) for r in recs]
+        xy.append((label, [p for p in pts if all(math.isfinite(v) for v in p)]))
+    return save_figure(_grasp_figure(xy, title, bins), path)

@@ -1,0 +1,338 @@
+"""`python -m mjx_cf.reproduce`: the tiny preset end to end, bad input, and the metrics' own check.
+
+Compiles are shared through module-scoped fixtures. The scripted expert runs once with its goal
+row (0 = the instruction, 1 = the training task) a traced argument, so the faithful and the
+language-blind expert share one compile; its records also drive the whole analysis / claims /
+report stage (fast). The tiny reproduction end to end compiles four programs (none,
+vision_only, language_only, the two-branch guidance program): 2.5-6 minutes on a 2-core CPU,
+so its tests are `slow` (`pytest -m slow tests/test_reproduce.py`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_cf.env.env import Env
+from mjx_cf.evaluate.rollout import RolloutConfig, make_expert_rollout
+from mjx_cf.evaluate.runner import make_trials, records, trial_rng
+from mjx_cf.metrics.stats import McNemar
+from mjx_cf.reproduce import __main__ as cli
+from mjx_cf.reproduce import analysis, claims, paper, report, tuning
+from mjx_cf.reproduce.experiments import FOCUSED
+from mjx_cf.reproduce.presets import PRESETS, VAL_TRIAL_OFFSET
+from mjx_cf.scenes.registry import get_suite
+
+RATE = re.compile(r"^\d{1,3}\.\d% \[\d{1,3}\.\d, \d{1,3}\.\d\]$")
+PAPER = re.compile(r"^\d{1,3}(\.\d+)?%?$")
+PAIRED = re.compile(r"^[+-]\d+\.\d pp \(b=\d+, c=\d+\) p=\d\.\d{4}$")
+BREAKDOWN = re.compile(r"^(\d+/\d+|\d+|)$")
+# CF-Spatial tasks for the expert check: cookie box, ramekin and the second bowl as targets
+EXPERT_TASKS = (0, 1, 6, 9, 11, 13, 14, 2)
+EXPERT_STEPS = 80  # the expert finishes CF-Spatial tasks within ~55 steps
+
+
+# ------------------------------------------------------------------------------- the tiny run
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro") / "tiny"
+    rc = cli.main(["--preset", "tiny", "--out", str(out)])
+    return out, rc
+
+
+def _check_cell(kind: str, cell: str, where: str) -> None:
+    pattern = {"rate": RATE, "paper": PAPER, "paired": PAIRED}.get(kind)
+    if kind == "count":
+        assert cell.isdigit() and int(cell) > 0, where
+    elif pattern is not None:
+        assert pattern.match(cell), f"{where}: {cell!r} is not a {kind} cell"
+
+
+def _check_report(out) -> None:
+    """Files exist, every table parses, every measured cell is a number with an interval."""
+    for name in ("REPRODUCTION.md", "results.json", "trials.csv", "validation_trials.csv"):
+        assert (out / name).is_file(), name
+    assert list((out / "figures" / "fig4").glob("omega_l1_va.png"))
+    assert list((out / "figures" / "fig2a").glob("grasp_l1_*.png"))
+    index = report.read_index(out)
+    kinds = {e["kind"] for e in index}
+    assert kinds == {"repro", "paired", "breakdown"}
+    names = {e["name"] for e in index}
+    assert {"tab1", "tab2", "tab3", "tab4", "fig4", "fig2a", "preservation"} <= names
+    for entry in index:
+        with open(out / "tables" / f"{entry['name']}.csv", newline="", encoding="utf-8") as f:
+            header, *rows = list(csv.reader(f))
+        assert rows, entry["name"]
+        for row in rows:
+            assert len(row) == len(header), entry["name"]
+            for col, cell in zip(header, row, strict=True):
+                where = f"{entry['name']}/{col}"
+                if entry["kind"] == "repro":
+                    _check_cell(analysis.column_kind(col), cell, where)
+                elif entry["kind"] == "paired" and col not in (
+                    "Head",
+                    "Metric",
+                    "Guidance",
+                    "ω",
+                    "pairs",
+                ):
+                    assert PAIRED.match(cell), f"{where}: {cell!r}"
+                elif entry["kind"] == "breakdown" and col not in (
+                    "Head",
+                    "Guidance",
+                    "ω",
+                    "Instruction",
+                ):
+                    assert BREAKDOWN.match(cell), f"{where}: {cell!r}"
+    # every repro table has at least one measured rate column with a paper column beside it
+    for name in ("tab1", "tab2", "tab3", "tab4"):
+        with open(out / "tables" / f"{name}.csv", encoding="utf-8") as f:
+            header = next(csv.reader(f))
+        assert any(analysis.column_kind(c) == "paper" for c in header), name
+    _check_verdict_lines(out)
+
+
+def _check_verdict_lines(out) -> dict:
+    results = json.loads((out / "results.json").read_text())
+    assert results["versions"]["jax"] and results["device"]["summary"]
+    assert results["seeds"]["validation_trials"][0] > results["seeds"]["evaluation_trials"][1]
+    md = (out / "REPRODUCTION.md").read_text()
+    lines = [ln for ln in md.splitlines() if ln.startswith("- **")]
+    assert len(lines) == len(results["claims"]) > 20
+    for ln, c in zip(lines, results["claims"], strict=True):
+        assert ln.startswith(f"- **{c['verdict']}** — {c['claim_id']} ")
+        assert c["verdict"] in claims.VERDICTS
+    # markdown tables are well formed: every row has the header's cell count
+    for block in re.findall(r"(?:^\|.*\|\n)+", md, flags=re.M):
+        widths = {len(re.split(r"(?<!\\)\|", ln)) for ln in block.strip().splitlines()}
+        assert len(widths) == 1, block[:200]
+    assert "never on the evaluation seeds" in md
+    return results
+
+
+@pytest.mark.slow
+def test_tiny_preset_end_to_end(tiny):
+    out, rc = tiny
+    assert rc == 0
+    _check_report(out)
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["preset"]["name"] == "tiny"
+    assert results["omega_selected"]["l1"] in PRESETS["tiny"].omega_grid
+
+
+@pytest.mark.slow
+def test_tiny_rerun_asks_for_resume_and_resume_finishes_without_running(tiny, capsys):
+    out, _ = tiny
+    before = sorted(p.name for p in (out / "sweeps").iterdir())
+    assert cli.main(["--preset", "tiny", "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert cli.main(["--preset", "tiny", "--out", str(out), "--resume"]) == 0
+    assert sorted(p.name for p in (out / "sweeps").iterdir()) == before
+    assert "reproduced" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------- bad input
+
+
+def test_unknown_preset_is_one_clear_error_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert cli.main(["--preset", "quik", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "Did you mean 'quick'" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_out_dir_holding_another_run_is_refused_untouched(tmp_path, capsys):
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / "run.json").write_text(json.dumps({"config": {"omega": [1.0], "suites": ["x"]}}))
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert cli.main(["--preset", "tiny", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "holds a different run" in err and "--overwrite" in err and err.count("\n") == 1
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+# ------------------------------------------------------------------- the metrics' own check
+
+
+@pytest.fixture(scope="module")
+def expert_records():
+    """Records of the scripted expert on CF-Spatial tasks, row 0 (instructed) and 1 (blind)."""
+    tasks = [t for t in get_suite("libero_cf_spatial") if t.index in EXPERT_TASKS]
+    (batch,) = make_trials(tasks, 1, [1.0])
+    env = Env(batch.scene)
+    cfg = RolloutConfig(max_steps=EXPERT_STEPS)
+    index = jax.numpy.asarray([t.index for t in batch.tasks], np.int32)
+
+    def one(ti, row):
+        task = jax.tree.map(lambda x: x[ti], batch.params)
+        return make_expert_rollout(env, cfg, row)(task, trial_rng(7, index[ti], 0))
+
+    n = len(batch.tasks)
+    ti = np.tile(np.arange(n, dtype=np.int32), 2)
+    rows = np.repeat(np.array([0, 1], np.int32), n)
+    metrics = jax.device_get(jax.jit(jax.vmap(one))(ti, rows))
+    out = {}
+    for row, name in ((0, "expert"), (1, "blind")):
+        sel = np.arange(row * n, (row + 1) * n)
+        m = jax.tree.map(lambda x, sel=sel: np.asarray(x)[sel], metrics)
+        out[name] = records(batch, np.arange(n), m, {"head": "l1", "guidance": "none"})
+    return out
+
+
+def _measured(recs):
+    return analysis.Measured(PRESETS["tiny"], tuple(recs), (), {"l1": 1.5}, {})
+
+
+def _verdict(recs, claim_id):
+    return next(v for v in claims.tab3_claims(_measured(recs), "l1") if v.claim_id == claim_id)
+
+
+def test_language_blind_policy_grounds_at_chance_and_is_flagged(expert_records):
+    blind = expert_records["blind"]  # executes the scene's training task whatever it is told
+    objects = {
+        t for r in get_suite("libero_cf_spatial") for t in (*r.faithful_targets, *r.biased_targets)
+    }
+    chance = 1 / len(objects)  # an instruction-blind choice among the instructable objects
+    faithful = analysis.rate(blind, "faithful_grounding")
+    biased = analysis.rate(blind, "biased_grounding")
+    assert faithful.p <= chance, faithful
+    assert biased.p >= 0.8 and biased.lo > 0.5, biased
+    assert analysis.rate(blind, "biased_success").p >= 0.8
+    # the report's counterfactual-failure claims come out reproduced for this policy
+    assert _verdict(blind, "III.1").verdict == claims.REPRODUCED
+    assert _verdict(blind, "III.2").verdict == claims.REPRODUCED
+    row = next(
+        r for r in analysis.tab3(_measured(blind)).rows if r[2] == "Grounding" and r[3] == "/"
+    )
+    assert row[6].startswith("0.0%") and RATE.match(row[6])
+
+
+def test_scripted_expert_is_near_fully_faithful(expert_records):
+    expert = expert_records["expert"]
+    assert analysis.rate(expert, "faithful_grounding").p >= 0.9
+    assert analysis.rate(expert, "faithful_success").p >= 0.8
+    assert analysis.rate(expert, "biased_grounding").p <= 0.1
+    # for a faithful policy the counterfactual-failure claim is reversed, not reproduced
+    assert _verdict(expert, "III.1").verdict == claims.REVERSED
+
+
+def _relabel(recs, **fields):
+    return [{**r, **fields} for r in recs]
+
+
+def test_report_stage_on_scripted_expert_records(expert_records, tmp_path):
+    """Analysis, claims and report end to end on real trial records: no guidance = the
+    language-blind expert, every CAG variant = the faithful expert (a perfect correction)."""
+    blind, expert = expert_records["blind"], expert_records["expert"]
+    cf = ("libero_cf_spatial",)
+    # the blind expert executes each layout's training task: in-domain success by definition
+    train = _relabel(blind, suite="libero_spatial")
+    for r in train:
+        r["faithful_grounding"], r["faithful_success"] = r["biased_grounding"], r["biased_success"]
+    recs = _relabel(blind, guidance="none") + _relabel(blind, guidance="none", suite=FOCUSED)
+    recs += _relabel(train, guidance="none") + _relabel(train, guidance="vision_only")
+    recs += _relabel(train, guidance="language_only", faithful_success=False)
+    for g in ("tf", "dropout", "va_lora", "va"):
+        recs += _relabel(expert, guidance=g, omega=1.5)
+    recs += _relabel(expert, guidance="va", omega=3.0) + _relabel(train, guidance="va", omega=1.5)
+    val = [
+        {**r, "guidance": "va", "omega": w, "seed": r["seed"] + VAL_TRIAL_OFFSET}
+        for w, src in ((1.5, expert), (3.0, blind))
+        for r in src
+    ]
+    omega, cands = tuning.select_omega(val, ["l1"], cf)
+    assert omega == {"l1": 1.5}
+    m = analysis.Measured(PRESETS["tiny"], tuple(recs), tuple(val), omega, cands)
+    meta = {"checkpoints": "scripted expert", "device": "cpu", "device_info": None,
+            "devices": [], "wall_s": 0.0, "command": "pytest"}  # fmt: skip
+    written = report.write(m, tmp_path, meta, {"preset": PRESETS["tiny"].config()})
+    _check_report(tmp_path)
+    verdicts = {v.claim_id: v.verdict for v in written.verdicts}
+    assert verdicts["III.1"] == claims.REPRODUCED  # the blind baseline: counterfactual failure
+    assert verdicts["III.7"] == claims.REPRODUCED  # CAG-VA raises faithful grounding
+    assert verdicts["III.8"] == claims.REPRODUCED  # ... and lowers biased grounding
+    assert verdicts["I.2"] == claims.REPRODUCED  # L only collapses in-domain success
+    assert verdicts["F2.1"] == claims.REPRODUCED  # training instruction: the training object
+
+
+# ------------------------------------------------------------------ rules and transcription
+
+
+@pytest.mark.parametrize(
+    "b, c, direction, expected",
+    [
+        (0, 8, +1, claims.REPRODUCED),  # 8 discordant pairs all up: p = 0.0078
+        (8, 0, +1, claims.REVERSED),
+        (2, 3, +1, claims.NOT_REPRODUCED),
+        (0, 8, -1, claims.REVERSED),
+        (0, 0, +1, claims.NOT_REPRODUCED),
+    ],
+)
+def test_paired_rule(b, c, direction, expected):
+    from mjx_cf.metrics.stats import mcnemar_exact
+
+    test = McNemar(b=b, c=c, n=20, p_value=mcnemar_exact(b, c))
+    assert claims.decide_paired(test, direction) == expected
+
+
+def test_level_and_no_loss_rules():
+    assert claims.decide_level(19, 20, 0.5) == claims.REPRODUCED
+    assert claims.decide_level(1, 20, 0.5) == claims.REVERSED
+    assert claims.decide_level(10, 20, 0.5) == claims.NOT_REPRODUCED
+    assert claims.decide_no_loss(McNemar(8, 0, 20, 0.0078)) == claims.REVERSED
+    assert claims.decide_no_loss(McNemar(2, 2, 40, 1.0)) == claims.REPRODUCED
+    assert claims.decide_no_loss(McNemar(0, 0, 5, 1.0)) == claims.NOT_REPRODUCED  # too few
+    assert claims.decide_no_loss(McNemar(5, 1, 40, 0.22)) == claims.NOT_REPRODUCED  # -10 pp
+
+
+def test_omega_selection_uses_validation_success_then_grounding_then_smaller_omega():
+    def rec(w, fs, fg, seed):
+        return {
+            "suite": "libero_cf_spatial", "task": "t", "task_index": 0, "seed": seed, "omega": w,
+            "guidance": "va", "head": "l1", "first_touched": 0, "first_touched_name": "x",
+            "faithful_grounding": fg, "biased_grounding": False, "faithful_success": fs,
+            "biased_success": False, "first_touch_step": 1, "faithful_success_step": -1,
+            "biased_success_step": -1, "grasp_pos": (0.0, 0.0, 0.0), "invalid": False,
+        }  # fmt: skip
+
+    recs = [rec(1.0, True, True, 0), rec(2.0, True, True, 0), rec(3.0, False, True, 0)]
+    assert tuning.select_omega(recs, ["l1"], ["libero_cf_spatial"])[0] == {"l1": 1.0}
+    recs.append(rec(2.0, True, True, 1))
+    recs.append(rec(1.0, False, True, 1))
+    assert tuning.select_omega(recs, ["l1"], ["libero_cf_spatial"])[0] == {"l1": 2.0}
+
+
+def test_paper_numbers_are_consistent_with_the_papers_averages():
+    for model, rows in paper.TAB1.items():
+        for g, vals in rows.items():
+            mean = np.mean([vals[s] for s in analysis.PAPER_SUITES_TAB1])
+            assert math.isclose(mean, vals["average"], abs_tol=0.16), (model, g)
+    for model, metrics in paper.TAB3.items():
+        for metric, rows in metrics.items():
+            for g, vals in rows.items():
+                for side in (0, 1):
+                    mean = np.mean([vals[s][side] for s in analysis.PAPER_SUITES_TAB3])
+                    assert math.isclose(mean, vals["average"][side], abs_tol=0.16), (
+                        model,
+                        metric,
+                        g,
+                    )
+    for metric in ("grounding", "success"):
+        for suite in ("libero_cf_spatial", "libero_cf_spatial_focused"):
+            mean = np.mean([paper.TAB2[m][metric][suite] for m in paper.MODELS])
+            assert math.isclose(mean, paper.TAB2["Avg."][metric][suite], abs_tol=0.16)
+    # Tab. IV's R1 / R3 / R5 rows are pi0.5's none / TF / VA rows of Tab. III
+    for metric in ("grounding", "success"):
+        for g in ("none", "tf", "va"):
+            for suite, v in paper.TAB4[metric][g].items():
+                assert paper.TAB3["pi0.5"][metric][g][suite] == v
