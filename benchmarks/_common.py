@@ -40,6 +40,13 @@ def parse_names(text: str) -> list[str]:
     return [x.strip() for x in str(text).split(",") if x.strip()]
 
 
+def parse_suites(text: str) -> list[str]:
+    """`all` (every LIBERO-CF suite) or a comma list of suite names / aliases, canonicalized."""
+    from mjx_cf.scenes.registry import ALIASES, CF_SUITES
+
+    return list(CF_SUITES) if text == "all" else [ALIASES.get(s, s) for s in parse_names(text)]
+
+
 def machine() -> dict[str, Any]:
     """Date, host, JAX devices and package versions of this process."""
     devices = jax.devices()

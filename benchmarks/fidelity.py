@@ -37,7 +37,7 @@ from mjx_cf.evaluate.runner import group_by_bucket, trial_rng
 from mjx_cf.expert.expert import expert_action
 from mjx_cf.grounding.parity import host_model, touch_agreement
 from mjx_cf.scenes import compile as C
-from mjx_cf.scenes.registry import ALIASES, CF_SUITES, get_suite
+from mjx_cf.scenes.registry import get_suite
 
 
 def record_expert(scene, tasks, trials: int, steps: int, wait_steps: int, seed: int):
@@ -186,11 +186,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    suites = (
-        list(CF_SUITES)
-        if args.suites == "all"
-        else [ALIASES.get(s, s) for s in B.parse_names(args.suites)]
-    )
+    suites = B.parse_suites(args.suites)
     tasks = [t for s in suites for t in get_suite(s)]
     groups = group_by_bucket(tasks)
     groups = groups[: args.buckets] if args.buckets else groups

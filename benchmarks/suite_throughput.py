@@ -28,7 +28,6 @@ from benchmarks import _common as B
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.evaluate.runner import Evaluator, records
 from mjx_cf.evaluate.sweep import guided_apply_for, plan
-from mjx_cf.scenes.registry import ALIASES, CF_SUITES
 
 FULL_TRIALS = 50
 
@@ -53,11 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    suites = (
-        list(CF_SUITES)
-        if args.suites == "all"
-        else [ALIASES.get(s, s) for s in B.parse_names(args.suites)]
-    )
+    suites = B.parse_suites(args.suites)
     rep = B.Report("suite_throughput", "benchmarks.suite_throughput", argv, args.json, vars(args))
     rep["suites"] = suites
     t_start = time.perf_counter()
