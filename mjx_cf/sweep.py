@@ -3,6 +3,11 @@ range of guidance scales, one compiled program per (head, guidance, bucket), chu
 
 A thin CLI: argument checks (`sweep_args`), the run (`evaluate.sweep`), the report (`metrics`).
 Nothing is written before every argument and checkpoint has been checked.
+
+Multi-process (`--coordinator HOST:PORT --num-processes N --process-id I`, the same command once
+per process): every process checks the arguments and runs every chunk on its share of the
+devices; process 0 alone writes `--out` (run.json, chunks, report) and decides which chunks are
+pending, so the processes need no shared file system.
 """
 
 from __future__ import annotations
@@ -12,8 +17,9 @@ import sys
 import time
 
 import jax
+import numpy as np
 
-from mjx_cf import sweep_args
+from mjx_cf import distributed, sweep_args
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.metrics import io as metrics_io
@@ -41,7 +47,20 @@ def main(argv: list[str] | None = None) -> int:
     # short suite aliases (cf_spatial, ...) name the canonical suites
     args.suite = [ALIASES.get(n, n) for v in args.suite for n in re.split(r"[,\s]+", v) if n]
     try:
+        distributed.initialize(*sweep_args.distributed_args(args))  # before any other JAX use
+    except ValueError as e:  # a SweepArgError, or jax.distributed's (auto found no cluster)
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    # every process checks its arguments, then its checkpoints (orbax loads them collectively),
+    # and all of them stop, or none
+    error = None
+    try:
         sweep = sweep_args.validate_args(args, list_suites())
+    except sweep_args.SweepArgError as e:
+        error = e
+    if _stopped(error):
+        return 2
+    try:
         units = sweep_lib.plan(
             sweep.suites, sweep.heads, sweep.guidance, sweep.omega, sweep.trials, sweep.chunk_size,
             sweep.policy, sweep.prior,
@@ -52,20 +71,29 @@ def main(argv: list[str] | None = None) -> int:
                     f"--replan {args.replan} exceeds the policy's chunk length {u.cond.config.horizon}"
                 )
     except (sweep_args.SweepArgError, sweep_lib.PolicyLoadError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        error = e
+    if _stopped(error):
         return 2
-    store = sweep_args.prepare_out_dir(sweep)
+    primary = distributed.is_primary()  # process 0 alone writes --out and decides what is pending
+    store = sweep_args.prepare_out_dir(sweep) if primary else None
     total_chunks = sum(u.num_chunks for u in units)
-    pending = set(store.pending_chunks(total_chunks))
+    pending_mask = np.zeros(total_chunks, np.int32)
+    if primary:
+        pending_mask[store.pending_chunks(total_chunks)] = 1
+    pending = set(np.flatnonzero(distributed.broadcast(pending_mask)).tolist())
     device = metrics_io.describe_device()
-    print(
-        f"sweep: {len(units)} units, {total_chunks} chunks ({len(pending)} to run), "
-        f"omega {list(sweep.omega)}, suites {list(sweep.suites)}, {sweep.trials} trials/task, "
-        f"device {jax.devices()[0].device_kind}"
-    )
+    if primary:
+        print(
+            f"sweep: {len(units)} units, {total_chunks} chunks ({len(pending)} to run), "
+            f"omega {list(sweep.omega)}, suites {list(sweep.suites)}, {sweep.trials} trials/task, "
+            f"device {jax.devices()[0].device_kind}"
+        )
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=sum(len(u.batch.task_index) for u in units), unit="trial", desc="trials")
+    bar = tqdm(
+        total=sum(len(u.batch.task_index) for u in units), unit="trial", desc="trials",
+        disable=not primary,
+    )  # fmt: skip
     bar.update(
         sum(len(u.batch.task_index) for u in units)
         - _pending_trials(units, pending, sweep.chunk_size)
@@ -76,15 +104,17 @@ def main(argv: list[str] | None = None) -> int:
         bar.update(n)
         bar.set_postfix(trials_per_s=f"{n / max(dt, 1e-9):.1f}")
 
-    def rcfg(max_steps: int) -> RolloutConfig:
-        cap = max_steps if sweep.max_steps is None else min(max_steps, sweep.max_steps)
-        return RolloutConfig(max_steps=cap, wait_steps=sweep.wait_steps, replan=sweep.replan)
+    def discard(chunk, records):  # the other processes compute their share of every chunk
+        pass
 
     stats = sweep_lib.run(
-        units, pending, store.write_chunk, sweep.chunk_size, sweep.seed, rcfg,
-        flow_mode=sweep.flow_mode, schedule=sweep.schedule, progress=progress,
+        units, pending, store.write_chunk if primary else discard, sweep.chunk_size, sweep.seed,
+        _rollout_cfg(sweep), flow_mode=sweep.flow_mode, schedule=sweep.schedule,
+        progress=progress,
     )  # fmt: skip
     bar.close()
+    if not primary:
+        return 0
     wall = time.time() - t0
     records = store.read_records()
     config = dict(sweep.config(), command=" ".join(sys.argv))
@@ -102,6 +132,23 @@ def main(argv: list[str] | None = None) -> int:
         f"steps/s) on {device['summary']}; report: {rep.markdown}"
     )
     return 0
+
+
+def _stopped(error: Exception | None) -> bool:
+    """Whether any process of the run found an error (printing this one's): then all stop."""
+    if distributed.all_ok(error is None):
+        return False
+    message = f"error: {error}" if error else "error: another process stopped (see its output)"
+    print(message, file=sys.stderr)
+    return True
+
+
+def _rollout_cfg(sweep: sweep_args.SweepArgs):
+    def rcfg(max_steps: int) -> RolloutConfig:
+        cap = max_steps if sweep.max_steps is None else min(max_steps, sweep.max_steps)
+        return RolloutConfig(max_steps=cap, wait_steps=sweep.wait_steps, replan=sweep.replan)
+
+    return rcfg
 
 
 def _pending_trials(units, pending, chunk_size) -> int:

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from mjx_cf import distributed
 from mjx_cf.guidance.cag import (
     FLOW_MODES,
     GUIDANCE_VARIANTS,
@@ -254,6 +255,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="cap every task's horizon (default: each task's LIBERO horizon); for smoke runs",
     )
+    dist = p.add_argument_group(
+        "multi-process runs",
+        "start the same command once per process (per host, or several on one host); process 0 "
+        "writes --out",
+    )
+    dist.add_argument(
+        "--coordinator",
+        default=None,
+        help="HOST:PORT of process 0 (the same for every process), or 'auto' to read a SLURM / "
+        "Open MPI job's environment (default: one process)",
+    )
+    dist.add_argument(
+        "--num-processes", type=_positive_int, default=None, help="processes of the run"
+    )
+    dist.add_argument("--process-id", type=int, default=None, help="this process's index, 0 .. N-1")
     return p
 
 
@@ -492,6 +508,38 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
         raise SweepArgError(f"Invalid guidance combination: {e}") from None
     state = check_out_dir(sweep.out, sweep.config(), sweep.resume, sweep.overwrite)
     return dataclasses.replace(sweep, out_state=state)
+
+
+def distributed_args(args: argparse.Namespace) -> tuple[str | None, int | None, int | None]:
+    """``(coordinator, num_processes, process_id)`` for ``mjx_cf.distributed.initialize``.
+
+    Raises:
+        SweepArgError: --num-processes / --process-id without --coordinator, a HOST:PORT
+            coordinator without both, or a process id outside ``0 .. N-1``.
+    """
+    coordinator, num, pid = args.coordinator, args.num_processes, args.process_id
+    if coordinator is None:
+        if num is not None or pid is not None:
+            raise SweepArgError(
+                "--num-processes / --process-id start a multi-process run; add --coordinator "
+                "HOST:PORT (process 0's address)."
+            )
+        return None, None, None
+    if coordinator != distributed.AUTO:
+        host, _, port = coordinator.rpartition(":")
+        if not host or not port.isdigit():
+            raise SweepArgError(
+                f"--coordinator {coordinator!r} is not HOST:PORT (e.g. 10.0.0.1:12345) or 'auto'."
+            )
+        if num is None or pid is None:
+            raise SweepArgError(
+                f"--coordinator {coordinator} needs --num-processes N and --process-id I."
+            )
+    if pid is not None and num is not None and not 0 <= pid < num:
+        raise SweepArgError(
+            f"--process-id {pid} must be in 0 .. {num - 1} (--num-processes {num})."
+        )
+    return coordinator, num, pid
 
 
 def chunk_ranges(num_items: int, chunk_size: int) -> list[tuple[int, int]]:

@@ -15,6 +15,13 @@ from mjx_cf import sweep
         (["--suite", "cf_spatail"], "Did you mean 'libero_cf_spatial'"),
         (["--guidance", "vaa"], "Did you mean 'va'"),
         (["--policy", "/nonexistent/ckpt"], "does not exist"),
+        (["--num-processes", "2"], "add --coordinator"),
+        (["--coordinator", "localhost"], "is not HOST:PORT"),
+        (["--coordinator", "127.0.0.1:1234"], "needs --num-processes N and --process-id I"),
+        (
+            ["--coordinator", "127.0.0.1:1234", "--num-processes", "2", "--process-id", "2"],
+            "must be in 0 .. 1",
+        ),
     ],
 )
 def test_bad_input_is_one_clear_error_and_writes_nothing(tmp_path, capsys, argv, message):

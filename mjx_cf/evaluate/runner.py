@@ -3,9 +3,11 @@
 The flat batch of trials is processed in fixed-size chunks (the last one padded), so a whole
 suite compiles once per topology bucket and a run can stop and resume between chunks. Trials are
 sharded over every visible device with `jax.sharding` (a 1-D mesh named "trials"); on one device
-that is a no-op. Trial seeds depend only on (seed, task index in its suite, trial number), never
-on omega or the chunking, so every omega of a sweep sees the same initial states and the same
-policy noise (paired comparisons), and a trial's result is independent of the batch it ran in.
+that is a no-op. Run as several processes (`mjx_cf.distributed.initialize`), the mesh spans every
+process's devices: each process passes the same host inputs and gets every trial's metrics back.
+Trial seeds depend only on (seed, task index in its suite, trial number), never on omega or the
+chunking, so every omega of a sweep sees the same initial states and the same policy noise
+(paired comparisons), and a trial's result is independent of the batch it ran in.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from mjx_cf import distributed
 from mjx_cf.env.env import Env
 from mjx_cf.evaluate.rollout import RolloutConfig, make_expert_rollout, make_rollout
 from mjx_cf.policies.tokenizer import tokenize_batch
@@ -94,8 +97,15 @@ def make_trials(
 
 
 def trials_sharding(num_devices: int | None = None) -> NamedSharding:
-    """Shards the leading (trial) axis over the visible devices."""
-    devices = np.array(jax.devices()[: num_devices or jax.device_count()])
+    """Shards the leading (trial) axis over the visible devices (every process's, when several
+    processes run; then `num_devices` must leave it at all of them)."""
+    num = num_devices or jax.device_count()
+    if jax.process_count() > 1 and num != jax.device_count():
+        raise ValueError(
+            f"num_devices={num_devices} with {jax.process_count()} processes: a multi-process "
+            f"run shards over all {jax.device_count()} devices"
+        )
+    devices = np.array(jax.devices()[:num])
     return NamedSharding(Mesh(devices, ("trials",)), PartitionSpec("trials"))
 
 
@@ -169,11 +179,11 @@ class Evaluator:
                 f"omega has shape {om.shape}; expected {b.omega.shape} (one per trial)"
             )
         args = [
-            jax.device_put(np.asarray(x[pad], dt), self.sharding)
+            distributed.to_global(np.asarray(x[pad], dt), self.sharding)
             for x, dt in ((b.task_index, np.int32), (b.trial, np.int32), (om, np.float32))
         ]
         out = self._compiled.get(size, self._fn)(policy_params, *args)
-        return jax.tree.map(lambda x: np.asarray(x)[:n], jax.device_get(out))
+        return jax.tree.map(lambda x: x[:n], distributed.to_host(out))
 
 
 def chunks(num_trials: int, chunk_size: int) -> Iterator[np.ndarray]:

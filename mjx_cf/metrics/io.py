@@ -289,18 +289,23 @@ def versions() -> dict[str, str | None]:
 
 
 def describe_device() -> dict[str, Any]:
-    """The JAX devices of this process: backend, count, kinds and a one-line summary."""
+    """The JAX devices of this process (of every process, in a multi-process run: then with
+    ``num_processes``): backend, count, kinds and a one-line summary."""
     import jax
 
     devices = jax.devices()
     kinds = sorted({d.device_kind for d in devices})
-    return {
+    out = {
         "backend": jax.default_backend(),
         "num_devices": len(devices),
         "device_kinds": kinds,
         "summary": f"{len(devices)} x {', '.join(kinds)} ({jax.default_backend()})",
         "host": platform.node(),
     }
+    if jax.process_count() > 1:
+        out["num_processes"] = jax.process_count()
+        out["summary"] += f" in {jax.process_count()} processes"
+    return out
 
 
 def write_results_json(

@@ -289,7 +289,9 @@ def build_scene(key: BucketKey) -> Scene:
 </mujoco>"""
     spec = mujoco.MjSpec.from_string(xml)
     mj_model = spec.compile()
-    mx = mjx.put_model(mj_model)
+    # this process's first device: MJX's default, jax.devices()[0], belongs to process 0 in a
+    # multi-process run, and an array there cannot be read (or closed over) by the others
+    mx = mjx.put_model(mj_model, device=jax.local_devices()[0])
 
     def bid(n):
         return mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, n)
