@@ -103,3 +103,24 @@ def test_overrides_parse_tuples():
         demos.DataConfig(), ["layout_suites=libero_spatial,libero_goal", "lin_demos=3"]
     )
     assert cfg.layout_suites == ("libero_spatial", "libero_goal") and cfg.lin_demos == 3
+
+
+def test_corpus_tags_follow_content_not_the_other_corpus_knobs():
+    base = demos.DataConfig()
+    more_lin = dataclasses.replace(base, lin_demos=base.lin_demos + 1)
+    more_pre = dataclasses.replace(base, pretrain_tasks=base.pretrain_tasks + 4)
+    # a finetune knob leaves the pretraining corpus (and its cached groups) alone, and vice versa
+    assert demos.corpus_tag(more_lin, "pretrain") == demos.corpus_tag(base, "pretrain")
+    assert demos.corpus_tag(more_lin, "finetune") != demos.corpus_tag(base, "finetune")
+    assert demos.corpus_tag(more_pre, "finetune") == demos.corpus_tag(base, "finetune")
+    assert demos.corpus_tag(more_pre, "pretrain") != demos.corpus_tag(base, "pretrain")
+    # ... except where the finetune corpus mixes pretraining demos in
+    mix = dataclasses.replace(base, finetune_mix_pretrain=0.25)
+    mix_pre = dataclasses.replace(more_pre, finetune_mix_pretrain=0.25)
+    assert demos.corpus_tag(mix, "finetune") != demos.corpus_tag(base, "finetune")
+    assert demos.corpus_tag(mix_pre, "finetune") != demos.corpus_tag(mix, "finetune")
+    # the expert-episode settings change every demo
+    noisy = dataclasses.replace(base, action_noise=0.2)
+    assert all(
+        demos.corpus_tag(noisy, c) != demos.corpus_tag(base, c) for c in ("pretrain", "finetune")
+    )

@@ -6,7 +6,9 @@
 set -uo pipefail
 OUT=${1:?out dir}; T=${2:-540}; shift 2 || true
 export PYTHONUNBUFFERED=1
-WORK=/tmp/work
+# work dir inside the checkout (an ignored path): a warm device keeps it between calls, so a
+# call that ran out of time resumes from its cached demo groups and finished heads.
+WORK=${WORK:-$PWD/runs/gpu_bundle}
 mkdir -p "$OUT" "$WORK"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
 { time timeout "$T" python -m mjx_cf.bundle --work "$WORK" --preset default --jobs 4 --export --set "$@" ; } 2>&1 \

@@ -276,11 +276,26 @@ def apply_overrides(cfg: DataConfig, overrides: Sequence[str]) -> DataConfig:
 
 
 def _group_tag(g: Group, cfg: DataConfig, stream: int) -> str:
-    """A content hash of what a group's demos depend on (names the group's cache file)."""
-    text = repr(
-        (g.key, [(t.suite, t.name, t.instruction) for t in g.tasks], g.demos, g.steps, stream, cfg)
-    )
+    """A content hash of what a group's demos depend on (names the group's cache file).
+
+    That is the group itself (bucket, tasks, layouts, demos per task, episode length), the corpus
+    stream and the expert-episode settings; not the other knobs, so changing e.g. `lin_demos`
+    regenerates only the finetuning groups and keeps the pretraining ones.
+    """
+    episode = (cfg.seed, cfg.action_noise, cfg.tail_steps, cfg.horizon, cfg.batch)
+    text = repr((g.key, g.tasks, g.layouts, g.demos, g.steps, stream, episode))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def corpus_tag(cfg: DataConfig, which: str) -> str:
+    """A content hash of a corpus: its groups' tags (and the pretraining mix of a finetune corpus).
+
+    Two configs with the same tag build the same dataset, whatever their other knobs.
+    """
+    parts = [_group_tag(g, cfg, 0 if which == "pretrain" else 1) for g in corpus_tasks(cfg, which)]
+    if which == "finetune" and cfg.finetune_mix_pretrain > 0:
+        parts += [cfg.finetune_mix_pretrain, corpus_tag(cfg, "pretrain")]
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
 
 
 def _generate_groups(

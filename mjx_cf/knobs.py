@@ -1,0 +1,335 @@
+"""``python -m mjx_cf.knobs --point data.lin_demos=50 --point pretrain_steps=0``: which data and
+training knobs make (or remove) the vision shortcut.
+
+Each point is the bundle preset (``--preset``, default ``cpu``: LIBERO-Spatial scenes) with some
+`BundleConfig` overrides; the first point is the preset itself. For every point the recipe's VLA and
+VA (R5) are trained (l1 head) — demos cached per group and shared by every point, the pretrained
+base shared by the points with the same pretraining corpus and steps, ``pretrain_steps=0`` = no
+pretraining — and then evaluated on the same trials (same seeds, same initial states) without
+guidance and with CAG-VA at each ``--omega``. Policies are traced parameters, so one compiled
+program per (bucket, guidance program) serves every point.
+
+Writes ``OUT/knobs.json`` (every rate with its Wilson interval, per point) and ``OUT/knobs.md``;
+finished trainings and evaluated points are kept, so a rerun continues a killed study.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import itertools
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mjx_cf import bundle
+from mjx_cf.data import demos
+from mjx_cf.evaluate import sweep as sweep_lib
+from mjx_cf.evaluate.rollout import RolloutConfig
+from mjx_cf.evaluate.runner import Evaluator, make_trials, records
+from mjx_cf.metrics import io as metrics_io
+from mjx_cf.metrics import tables
+from mjx_cf.policies import checkpoint as ckpt
+from mjx_cf.policies.config import ConfigError, apply_overrides
+from mjx_cf.scenes.registry import ALIASES, get_suite, list_suites
+
+HEAD = "l1"
+DEFAULT_SUITES = ("libero_cf_spatial", "libero_cf_spatial_focused", "libero_spatial")
+METRICS = ("faithful_grounding", "biased_grounding", "faithful_success", "biased_success")
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """One setting of the study: the preset with `overrides` applied."""
+
+    overrides: tuple[str, ...]
+    cfg: bundle.BundleConfig
+
+    @property
+    def label(self) -> str:
+        return " ".join(self.overrides) or "preset"
+
+    @property
+    def slug(self) -> str:
+        return "preset" if not self.overrides else _hash(self.overrides)
+
+
+def _hash(obj) -> str:
+    return hashlib.sha256(repr(obj).encode()).hexdigest()[:12]
+
+
+def make_points(preset: str, point_args: Sequence[str], grid_args: Sequence[str]) -> list[Point]:
+    """The preset first, then each ``--point`` (space-separated overrides), then the cartesian
+    product of the ``--grid KEY=V1,V2`` items. Raises ConfigError on an unknown key or bad value."""
+    sets: list[tuple[str, ...]] = [()]
+    sets += [tuple(p.split()) for p in point_args]
+    if grid_args:
+        axes = []
+        for item in grid_args:
+            key, sep, values = item.partition("=")
+            if not sep or not values:
+                raise ConfigError(
+                    f"--grid item {item!r} is not KEY=V1,V2 (e.g. data.lin_demos=10,50)"
+                )
+            axes.append([f"{key}={v}" for v in values.split(",")])
+        sets += [tuple(c) for c in itertools.product(*axes)]
+    base = dataclasses.replace(bundle.PRESETS[preset], heads=(HEAD,))
+    out, seen = [], set()
+    for s in sets:
+        if s in seen:
+            continue
+        seen.add(s)
+        cfg = apply_overrides(base, list(s))
+        if cfg.pretrain_steps < 0 or cfg.finetune_steps < 1:
+            raise ConfigError(
+                f"point {' '.join(s)!r}: need pretrain_steps >= 0 (0 = no pretraining) and "
+                f"finetune_steps >= 1; got {cfg.pretrain_steps}, {cfg.finetune_steps}"
+            )
+        out.append(Point(s, cfg))
+    return out
+
+
+def _corpus(out: Path, data: demos.DataConfig, which: str, log) -> Path:
+    """The corpus directory of `data` (built once per distinct corpus; groups cached)."""
+    d = out / "data" / f"{which}-{demos.corpus_tag(data, which)}"
+    if not d.exists():
+        t0 = time.time()
+        _, summary = demos.build_corpus(
+            data, which, d, cache_dir=out / "cache" / f"{which}.parts", log=log
+        )
+        log(
+            f"[knobs] {which} corpus {d.name}: {summary['num_samples']} samples, "
+            f"{summary['episodes_kept']}/{summary['episodes_run']} episodes, {time.time() - t0:.0f} s"
+        )
+    return d
+
+
+def train_point(out: Path, point: Point, log=print) -> dict[str, Path]:
+    """Trains (or finds) the point's VLA and VA; returns their exported checkpoints."""
+    cfg = point.cfg
+    finetune = _corpus(out, cfg.data, "finetune", log)
+    pre = None
+    if cfg.pretrain_steps > 0:
+        pretrain = _corpus(out, cfg.data, "pretrain", log)
+        tag = _hash((pretrain.name, cfg.preset, cfg.pretrain_steps))
+        pre = bundle._train(out, f"pre-{tag}", pretrain, cfg, "vla", cfg.pretrain_steps, None, HEAD)
+    paths = {}
+    for variant in ("vla", "va"):
+        run = bundle._train(
+            out, f"{variant}-{point.slug}", finetune, cfg, variant, cfg.finetune_steps, pre, HEAD
+        )
+        dst = out / "export" / f"{variant}-{point.slug}"
+        if not dst.exists():
+            ckpt.export_policy(run, dst)
+        paths[variant] = dst
+    log(f"[knobs] trained {point.label}")
+    return paths
+
+
+class Study:
+    """The evaluation programs of a study, compiled once and run with each point's policies."""
+
+    def __init__(
+        self,
+        suites: Sequence[str],
+        trials: int,
+        omegas: Sequence[float],
+        seed: int,
+        rollout_cfg: Callable[[int], RolloutConfig],
+    ):
+        tasks = [t for s in suites for t in get_suite(s)]
+        self.batches = {
+            "none": make_trials(tasks, trials, (1.0,)),
+            "va": make_trials(tasks, trials, tuple(omegas)),
+        }
+        self.seed = seed
+        self.rollout_cfg = rollout_cfg
+        self._evaluators: dict[tuple[str, int], Evaluator] = {}
+        self.compile_seconds = 0.0
+
+    def _units(self, paths: dict[str, Path]):
+        for guidance, batches in self.batches.items():
+            cond, uncond = sweep_lib.policies_for(
+                HEAD, guidance, str(paths["vla"]), str(paths["va"])
+            )
+            for i, batch in enumerate(batches):
+                unit = sweep_lib.Unit(HEAD, guidance, batch, cond, uncond, 0, 1)
+                yield (guidance, i), unit
+
+    def run(self, paths: dict[str, Path]) -> tuple[list[dict], float]:
+        """Per-trial records of one point's policies, and the seconds the trials took."""
+        recs, seconds = [], 0.0
+        for key, unit in self._units(paths):
+            apply, params = sweep_lib.guided_apply_for(unit, "final", "constant")
+            n = len(unit.batch.task_index)
+            ev = self._evaluators.get(key)
+            if ev is None:
+                ev = Evaluator(
+                    unit.batch, self.rollout_cfg(unit.batch.max_steps), apply, seed=self.seed
+                )
+                self.compile_seconds += ev.compile(params, n)
+                self._evaluators[key] = ev
+                self._config = unit.cond.config
+            elif unit.cond.config != self._config:
+                raise ConfigError(
+                    f"{unit.cond.path} has another model config than the first point's; a study "
+                    "varies data and training knobs only (same policies preset for every point)"
+                )
+            t0 = time.time()
+            metrics = ev.run_chunk(params, np.arange(n), n)
+            seconds += time.time() - t0
+            recs += records(unit.batch, np.arange(n), metrics, {"head": HEAD, "guidance": key[0]})
+        return recs, seconds
+
+
+def summarize(point: Point, recs: list[dict]) -> list[dict]:
+    """Rates of one point per (guidance, omega, suite), with the point's label and overrides."""
+    return [
+        {"point": point.label, "overrides": list(point.overrides), **row}
+        for row in tables.summarize(recs)
+    ]
+
+
+def markdown(rows: Sequence[dict], header: str) -> str:
+    """One table row per (point, guidance, omega): every suite's rates, in %."""
+    suites = tables.order_suites({r["suite"] for r in rows})
+    cols = []
+    for s in suites:
+        lab = tables.suite_label(s)
+        if tables.is_cf_suite(s):
+            cols += [(s, m, f"{lab} {m.replace('_', ' ')}") for m in METRICS]
+        else:
+            cols.append((s, "faithful_success", f"{lab} success"))
+    keys = []
+    for r in rows:
+        k = (r["point"], r["guidance"], r["omega"])
+        if k not in keys:
+            keys.append(k)
+    by = {(r["point"], r["guidance"], r["omega"], r["suite"]): r for r in rows}
+    lines = [
+        header,
+        "",
+        "| Point | Guidance | ω | n/task | " + " | ".join(c[2] for c in cols) + " |",
+        "|---" * (4 + len(cols)) + "|",
+    ]
+    for point, guidance, omega in keys:
+        cells = []
+        n = ""
+        for s, m, _ in cols:
+            r = by.get((point, guidance, omega, s))
+            if r is None:
+                cells.append("")
+                continue
+            n = n or str(r["n"] // len(get_suite(s)))
+            cells.append(f"{100 * r[m]['rate']:.0f}")
+        om = "-" if guidance == "none" else f"{omega:g}"
+        lines.append(f"| {point} | {guidance} | {om} | {n} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "*Cells: rate in % (Wilson intervals in knobs.json). Faithful = the instructed task, biased = "
+        "the layout's training task; a vision shortcut is biased > faithful on the CF suites.*",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m mjx_cf.knobs", description=__doc__.split("\n\n")[0].replace("``", "")
+    )
+    p.add_argument("--out", required=True, help="study directory (kept; a rerun continues)")
+    p.add_argument("--preset", default="cpu", choices=sorted(bundle.PRESETS), help="bundle preset")
+    p.add_argument(
+        "--point",
+        action="append",
+        default=[],
+        metavar="'KEY=V [KEY=V ...]'",
+        help="a point: BundleConfig overrides (repeatable), e.g. 'data.lin_demos=50 finetune_steps=3000'",
+    )
+    p.add_argument(
+        "--grid", nargs="*", default=[], metavar="KEY=V1,V2", help="cartesian product of values"
+    )
+    p.add_argument("--suite", nargs="+", default=list(DEFAULT_SUITES), help="evaluation suites")
+    p.add_argument("--trials", type=int, default=4, help="trials per task (default 4)")
+    p.add_argument("--omega", default="2", help="CAG-VA guidance scales, comma list (default 2)")
+    p.add_argument("--seed", type=int, default=7, help="evaluation seed (default 7)")
+    p.add_argument("--max-steps", type=int, default=None, help="cap on every task's horizon")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        points = make_points(args.preset, args.point, args.grid)
+        omegas = [float(v) for v in args.omega.split(",") if v]
+        args.suite = [ALIASES.get(s, s) for s in args.suite]
+        unknown = [s for s in args.suite if s not in list_suites()]
+        if unknown:
+            raise ConfigError(f"unknown suite(s) {unknown}; choose from {list_suites()}")
+        if args.trials < 1 or not omegas:
+            raise ConfigError("need --trials >= 1 and at least one --omega value")
+    except (ConfigError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.time()
+    summary_path = out / "knobs.json"
+    previous = metrics_io.read_json(summary_path) if summary_path.exists() else {}
+    eval_cfg = {
+        "suites": args.suite, "trials": args.trials, "omega": omegas, "seed": args.seed,
+        "max_steps": args.max_steps, "preset": args.preset,
+    }  # fmt: skip
+    done = previous.get("points", {}) if previous.get("evaluation") == eval_cfg else {}
+
+    def rcfg(max_steps: int) -> RolloutConfig:
+        cap = max_steps if args.max_steps is None else min(max_steps, args.max_steps)
+        return RolloutConfig(max_steps=cap)
+
+    study = None
+    results = dict(done)
+    for point in points:
+        paths = train_point(out, point)
+        if point.label in results:
+            continue
+        study = study or Study(args.suite, args.trials, omegas, args.seed, rcfg)
+        recs, seconds = study.run(paths)
+        results[point.label] = {
+            "overrides": list(point.overrides),
+            "bundle_config": dataclasses.asdict(point.cfg),
+            "checkpoints": {k: str(v) for k, v in paths.items()},
+            "eval_seconds": seconds,
+            "rates": summarize(point, recs),
+        }
+        metrics_io.write_json(
+            summary_path,
+            {
+                "evaluation": eval_cfg,
+                "command": "python -m mjx_cf.knobs " + " ".join(argv or sys.argv[1:]),
+                "device": metrics_io.describe_device(),
+                "points": results,
+            },
+        )
+        print(f"[knobs] evaluated {point.label} ({seconds:.0f} s)", flush=True)
+    rows = [r for p in points for r in results[p.label]["rates"]]
+    device = jax.devices()[0]
+    header = (
+        f"# Knob study ({args.preset} preset, {args.trials} trials/task, seed {args.seed}, "
+        f"{device.platform}:{device.device_kind})"
+    )
+    text = markdown(rows, header)
+    metrics_io.atomic_write_text(out / "knobs.md", text)
+    print(text)
+    print(
+        f"[knobs] {len(points)} points in {time.time() - t_start:.0f} s "
+        f"({study.compile_seconds if study else 0:.0f} s compiling); {out / 'knobs.md'}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,62 @@
+"""The knob study's host-side parts: grid points and the table. (Its end-to-end run trains and
+compiles; `python -m mjx_cf.knobs --preset tiny ...` is in docs/USAGE.md.)"""
+
+from __future__ import annotations
+
+import pytest
+
+from mjx_cf import knobs
+from mjx_cf.policies.config import ConfigError
+
+
+def test_points_start_with_the_preset_then_points_then_the_grid():
+    pts = knobs.make_points(
+        "tiny", ["data.lin_demos=3 finetune_steps=7"], ["data.lout_demos=0,1", "pretrain_steps=0,5"]
+    )
+    assert pts[0].overrides == () and pts[0].label == "preset"
+    assert pts[1].cfg.data.lin_demos == 3 and pts[1].cfg.finetune_steps == 7
+    grid = [p.cfg for p in pts[2:]]
+    assert [(c.data.lout_demos, c.pretrain_steps) for c in grid] == [(0, 0), (0, 5), (1, 0), (1, 5)]
+    assert all(p.cfg.heads == (knobs.HEAD,) for p in pts)
+    assert len({p.slug for p in pts}) == len(pts)  # each point trains into its own runs
+
+
+def test_duplicate_points_run_once():
+    pts = knobs.make_points("tiny", ["data.lin_demos=3", "data.lin_demos=3"], ["data.lin_demos=3"])
+    assert [p.label for p in pts] == ["preset", "data.lin_demos=3"]
+
+
+@pytest.mark.parametrize(
+    "point, grid, match",
+    [
+        (["data.lin_demo=3"], [], "lin_demo"),
+        ([], ["finetune_steps"], "KEY=V1,V2"),
+        (["finetune_steps=0"], [], "finetune_steps >= 1"),
+        (["pretrain_steps=-1"], [], "pretrain_steps >= 0"),
+    ],
+)
+def test_bad_points_are_named(point, grid, match):
+    with pytest.raises(ConfigError, match=match):
+        knobs.make_points("tiny", point, grid)
+
+
+def _row(point, guidance, omega, suite, n, rates):
+    return {
+        "point": point, "guidance": guidance, "omega": omega, "suite": suite, "n": n,
+        **{m: {"rate": r} for m, r in zip(knobs.METRICS, rates, strict=True)},
+    }  # fmt: skip
+
+
+def test_markdown_has_one_row_per_point_guidance_and_omega():
+    rows = [
+        _row("preset", "none", None, "libero_cf_spatial", 30, (0.5, 0.25, 0.1, 0.0)),
+        _row("preset", "none", None, "libero_spatial", 20, (0.8, 0.8, 0.75, 0.75)),
+        _row("preset", "va", 2.0, "libero_cf_spatial", 30, (0.6, 0.2, 0.2, 0.0)),
+        _row("preset", "va", 2.0, "libero_spatial", 20, (0.7, 0.7, 0.65, 0.65)),
+    ]
+    text = knobs.markdown(rows, "# t")
+    lines = [ln for ln in text.splitlines() if ln.startswith("| preset")]
+    assert lines == [
+        "| preset | none | - | 2 | 50 | 25 | 10 | 0 | 75 |",
+        "| preset | va | 2 | 2 | 60 | 20 | 20 | 0 | 65 |",
+    ]
