@@ -70,11 +70,13 @@ PRESETS = {
             episode_steps=70,
         ),
     ),
-    # CPU-sized over every suite's scenes (the fallback when no GPU is lent): ~1 h on 2 cores
+    # CPU-sized over every suite's scenes (what is bundled; the fallback when no GPU is lent):
+    # ~55 min of demos + ~11 min of training on 2 cores. Long finetuning (12000 steps) is what
+    # makes the vision shortcut at this scale (docs/USAGE.md, the knob study).
     "cpu_all": BundleConfig(
         preset="tiny",
         pretrain_steps=3000,
-        finetune_steps=2000,
+        finetune_steps=12000,
         lora_steps=500,
         lora_rank=4,
         data=demos.DataConfig(

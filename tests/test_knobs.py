@@ -3,6 +3,8 @@ compiles; `python -m mjx_cf.knobs --preset tiny ...` is in docs/USAGE.md.)"""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from mjx_cf import knobs
@@ -60,3 +62,26 @@ def test_markdown_has_one_row_per_point_guidance_and_omega():
         "| preset | none | - | 2 | 50 | 25 | 10 | 0 | 75 |",
         "| preset | va | 2 | 2 | 60 | 20 | 20 | 0 | 65 |",
     ]
+
+
+@pytest.mark.slow
+def test_tiny_study_end_to_end_and_rerun_continues(tmp_path, capsys):
+    argv = [
+        "--out", str(tmp_path), "--preset", "tiny", "--point", "pretrain_steps=0",
+        "--suite", "libero_spatial", "--trials", "1", "--max-steps", "12",
+    ]  # fmt: skip
+    assert knobs.main(argv) == 0
+    first = json.loads((tmp_path / "knobs.json").read_text())
+    assert list(first["points"]) == ["preset", "pretrain_steps=0"]
+    for p in first["points"].values():
+        rows = {(r["guidance"], r["suite"]): r for r in p["rates"]}
+        assert set(rows) == {("none", "libero_spatial"), ("va", "libero_spatial")}
+        assert all(r["n"] == 10 for r in rows.values())  # 10 tasks x 1 trial
+    # no pretraining: nothing pretrained for that point, one shared base for the preset
+    assert len(list((tmp_path / "runs").glob("pre-*"))) == 1
+    stamps = {d.name: (d / "DONE").stat().st_mtime for d in (tmp_path / "runs").iterdir()}
+    capsys.readouterr()
+    assert knobs.main(argv) == 0  # a rerun trains and evaluates nothing again
+    assert "evaluated" not in capsys.readouterr().out
+    assert stamps == {d.name: (d / "DONE").stat().st_mtime for d in (tmp_path / "runs").iterdir()}
+    assert json.loads((tmp_path / "knobs.json").read_text())["points"] == first["points"]

@@ -9,6 +9,7 @@ b() { local s=$1 n=$2; shift 2; echo "=== $n ($s s) $(date +%T)"; timeout -k 5 "
 b 110 cag_step --batches 1024,4096,16384 --heads l1,flow --steps 4 --repeats 1 --compile-threads 4
 b 60 omega_sweep --trials 10 --modes vmap,loop --compile-threads 2
 b 80 suite_throughput --trials 10 --compile-threads 10
+b 60 env_throughput --batches 1024,4096,16384 --steps 20 --c-batch 1024
 # fidelity (MJX vs C MuJoCo) is device-independent in what it measures: run it on CPU
 tar -C "$LOG" -czf "$OUT/logs.tgz" .
 ls -l "$OUT"
