@@ -25,13 +25,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from mjx_cf import bundle
 from mjx_cf.data import demos
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.evaluate.rollout import RolloutConfig
-from mjx_cf.evaluate.runner import Evaluator, make_trials, records
 from mjx_cf.metrics import io as metrics_io
 from mjx_cf.metrics import tables
 from mjx_cf.policies import checkpoint as ckpt
@@ -132,7 +130,7 @@ def train_point(out: Path, point: Point, log=print) -> dict[str, Path]:
 
 
 class Study:
-    """The evaluation programs of a study, compiled once and run with each point's policies."""
+    """The evaluation of a study: one plan of trials, compiled once, run with each point's policies."""
 
     def __init__(
         self,
@@ -141,50 +139,33 @@ class Study:
         omegas: Sequence[float],
         seed: int,
         rollout_cfg: Callable[[int], RolloutConfig],
+        paths: dict[str, Path],
     ):
-        tasks = [t for s in suites for t in get_suite(s)]
-        self.batches = {
-            "none": make_trials(tasks, trials, (1.0,)),
-            "va": make_trials(tasks, trials, tuple(omegas)),
-        }
+        total = sum(len(get_suite(s)) for s in suites) * trials * max(1, len(omegas))
+        self.units = sweep_lib.plan(
+            suites, (HEAD,), ("none", "va"), omegas, trials, total, str(paths["vla"]), str(paths["va"])
+        )  # fmt: skip
+        self.chunk_size = total  # one chunk per unit
         self.seed = seed
         self.rollout_cfg = rollout_cfg
-        self._evaluators: dict[tuple[str, int], Evaluator] = {}
+        self._evaluators: dict = {}  # shared by every point: same batches, traced parameters
         self.compile_seconds = 0.0
-
-    def _units(self, paths: dict[str, Path]):
-        for guidance, batches in self.batches.items():
-            cond, uncond = sweep_lib.policies_for(
-                HEAD, guidance, str(paths["vla"]), str(paths["va"])
-            )
-            for i, batch in enumerate(batches):
-                unit = sweep_lib.Unit(HEAD, guidance, batch, cond, uncond, 0, 1)
-                yield (guidance, i), unit
 
     def run(self, paths: dict[str, Path]) -> tuple[list[dict], float]:
         """Per-trial records of one point's policies, and the seconds the trials took."""
-        recs, seconds = [], 0.0
-        for key, unit in self._units(paths):
-            apply, params = sweep_lib.guided_apply_for(unit, "final", "constant")
-            n = len(unit.batch.task_index)
-            ev = self._evaluators.get(key)
-            if ev is None:
-                ev = Evaluator(
-                    unit.batch, self.rollout_cfg(unit.batch.max_steps), apply, seed=self.seed
-                )
-                self.compile_seconds += ev.compile(params, n)
-                self._evaluators[key] = ev
-                self._config = unit.cond.config
-            elif unit.cond.config != self._config:
-                raise ConfigError(
-                    f"{unit.cond.path} has another model config than the first point's; a study "
-                    "varies data and training knobs only (same policies preset for every point)"
-                )
-            t0 = time.time()
-            metrics = ev.run_chunk(params, np.arange(n), n)
-            seconds += time.time() - t0
-            recs += records(unit.batch, np.arange(n), metrics, {"head": HEAD, "guidance": key[0]})
-        return recs, seconds
+        units = []
+        for u in self.units:
+            cond, uncond = sweep_lib.policies_for(
+                HEAD, u.guidance, str(paths["vla"]), str(paths["va"])
+            )
+            units.append(dataclasses.replace(u, cond=cond, uncond=uncond))
+        recs: list[dict] = []
+        stats = sweep_lib.run(
+            units, set(range(sum(u.num_chunks for u in units))), lambda c, r: recs.extend(r),
+            self.chunk_size, self.seed, self.rollout_cfg, evaluators=self._evaluators,
+        )  # fmt: skip
+        self.compile_seconds += stats["compile_seconds"]
+        return recs, stats["seconds"]
 
 
 def summarize(point: Point, recs: list[dict]) -> list[dict]:
@@ -296,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
         paths = train_point(out, point)
         if point.label in results:
             continue
-        study = study or Study(args.suite, args.trials, omegas, args.seed, rcfg)
+        study = study or Study(args.suite, args.trials, omegas, args.seed, rcfg, paths)
         recs, seconds = study.run(paths)
         results[point.label] = {
             "overrides": list(point.overrides),

@@ -198,15 +198,20 @@ def run(
     schedule: str = "constant",
     progress=None,
     compile_workers: int | None = None,
+    evaluators: dict | None = None,
 ) -> dict:
     """Runs the pending chunks of every unit; returns timing stats.
+
+    `evaluators` (a dict the caller keeps) shares compiled programs across calls: units with the
+    same batch object, head, program and model config reuse them whatever their parameters (the
+    knob study runs every point's policies through one set of programs).
 
     Every program the pending chunks need is built first and compiled ahead of time in parallel
     threads (`compile_workers`, default: the host's cores, at most 8; XLA compiles release the
     GIL), then the chunks run in plan order.
     """
     stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0, "compile_seconds": 0.0}
-    evaluators: dict[tuple, Evaluator] = {}
+    evaluators = {} if evaluators is None else evaluators
     work = []
     to_compile = []
     for unit in units:
