@@ -248,6 +248,20 @@ def run_parallel(jobs: Sequence[Callable[[], Any]], threads: int) -> list[Any]:
         return list(pool.map(lambda job: job(), jobs))
 
 
+def compile_all(
+    jobs: Sequence[Callable[[], Any]], threads: int, rep: Report
+) -> tuple[list[Any], float, CompileLog]:
+    """Runs the compile jobs (`run_parallel`), records wall time and JAX's compile events in
+    ``rep["compile"]``, prints one line; returns (the jobs' results in order, wall s, the log)."""
+    t0 = time.perf_counter()
+    with compile_events() as log:
+        done = run_parallel(jobs, threads)
+    wall = time.perf_counter() - t0
+    rep["compile"] = {"wall_s": wall, "threads": threads, "events": log.as_dict()}
+    print(f"  compiled {len(jobs)} programs in {wall:.1f} s ({threads} thread(s))")
+    return done, wall, log
+
+
 def timed(fn: Callable[[], Any], repeats: int = 1) -> tuple[float, Any]:
     """(best wall seconds of `repeats` calls, last result), blocking on the result each time."""
     best, out = float("inf"), None

@@ -265,18 +265,7 @@ def main(argv=None) -> int:
             )
             for p in pol
         ]
-    t0 = time.perf_counter()
-    with B.compile_events() as log:
-        done = B.run_parallel(jobs, args.compile_threads)
-    compile_wall = time.perf_counter() - t0
-    rep["compile"] = {
-        "wall_s": compile_wall,
-        "threads": args.compile_threads,
-        "events": log.as_dict(),
-    }
-    print(
-        f"  compiled {len(jobs)} programs in {compile_wall:.1f} s ({args.compile_threads} thread(s))"
-    )
+    done, _, _ = B.compile_all(jobs, args.compile_threads, rep)
     per_batch = 1 + len(pol)
     for k, b in enumerate(batches):
         sel = np.arange(b)

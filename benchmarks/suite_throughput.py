@@ -74,20 +74,10 @@ def main(argv=None) -> int:
         f"CAG-{args.guidance} {args.head} omega {args.omega}, device {rep['device']} (setup {setup_s:.1f} s)"
     )
     # compile every unit ahead of its first call
-    t0 = time.perf_counter()
-    with B.compile_events() as log:
-        compiled = B.run_parallel(
-            [lambda p=p: B.precompile_evaluator(p[1], p[2], p[3]) for p in prepared],
-            args.compile_threads,
-        )
-    compile_wall = time.perf_counter() - t0
-    rep["compile"] = {
-        "wall_s": compile_wall,
-        "threads": args.compile_threads,
-        "events": log.as_dict(),
-    }
-    print(
-        f"  compiled {len(units)} programs in {compile_wall:.1f} s ({args.compile_threads} thread(s))"
+    compiled, compile_wall, log = B.compile_all(
+        [lambda p=p: B.precompile_evaluator(p[1], p[2], p[3]) for p in prepared],
+        args.compile_threads,
+        rep,
     )
     rows, unit_rows = [], []
     total_steps, total_useful, total_run = 0, 0, 0.0

@@ -71,8 +71,12 @@ PRESETS = {
         ),
     ),
     # CPU-sized over every suite's scenes (what is bundled; the fallback when no GPU is lent):
-    # ~55 min of demos + ~11 min of training on 2 cores. Long finetuning (12000 steps) is what
-    # makes the vision shortcut at this scale (docs/USAGE.md, the knob study).
+    # ~55 min of demos + ~11 min of training on 2 cores. Two knobs make the vision shortcut at
+    # this scale (docs/USAGE.md, the knob study): long finetuning (12000 steps), and pretraining
+    # scenes that are not the headline suite's (the paper's OXE-vs-LIBERO split): the randomized
+    # pretraining layouts reuse the LIBERO-Object, -Goal and -10 bases' fixtures, never
+    # LIBERO-Spatial's, so CF-Spatial / CF-Focused are evaluated on a scene family that only
+    # finetuning (in-domain tasks only) has shown.
     "cpu_all": BundleConfig(
         preset="tiny",
         pretrain_steps=3000,
@@ -80,6 +84,7 @@ PRESETS = {
         lora_steps=500,
         lora_rank=4,
         data=demos.DataConfig(
+            pretrain_layouts=("libero_object/0", "libero_goal/0", "libero_10/0"),
             pretrain_tasks=96,
             pretrain_demos_per_task=2,
             lin_demos=10,

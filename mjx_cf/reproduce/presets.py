@@ -114,18 +114,23 @@ class Preset:
 
 _SPATIAL = ("libero_cf_spatial",)
 
+# the one topology bucket of CF-Spatial, CF-Focused and LIBERO-Spatial, the L1 head, 1 trial per task
+_SPATIAL_FAMILY = dict(
+    heads=("l1",),
+    cf_suites=_SPATIAL,
+    ablation_suites=_SPATIAL,
+    in_domain_suites=("libero_spatial",),
+    in_domain_guidance=("va",),
+    omega_grid=(1.5, 3.0),
+    trials=1,
+    val_trials=1,
+)
+
 PRESETS: Mapping[str, Preset] = {
     # tests: one scene (libero_spatial/0: its training task, two CF tasks), a 40-step horizon
     "tiny": Preset(
         name="tiny",
-        heads=("l1",),
-        cf_suites=_SPATIAL,
-        ablation_suites=_SPATIAL,
-        in_domain_suites=("libero_spatial",),
-        in_domain_guidance=("va",),
-        omega_grid=(1.5, 3.0),
-        trials=1,
-        val_trials=1,
+        **_SPATIAL_FAMILY,
         tasks=(
             ("libero_cf_spatial", (0, 14)),
             ("libero_cf_spatial_focused", (0, 14)),
@@ -135,20 +140,8 @@ PRESETS: Mapping[str, Preset] = {
         chunk_size=1,
         scenes=("libero_spatial/0",),
     ),
-    # 2 CPU cores, bundled checkpoints (trained on LIBERO-Spatial layouts only): the one
-    # topology bucket of CF-Spatial, CF-Focused and LIBERO-Spatial, the L1 head, 1 trial per task
-    "quick": Preset(
-        name="quick",
-        heads=("l1",),
-        cf_suites=_SPATIAL,
-        ablation_suites=_SPATIAL,
-        in_domain_suites=("libero_spatial",),
-        in_domain_guidance=("va",),
-        omega_grid=(1.5, 3.0),
-        trials=1,
-        val_trials=1,
-        chunk_size=10,
-    ),
+    # 2 CPU cores, the bundled checkpoints, the LIBERO-Spatial family
+    "quick": Preset(name="quick", **_SPATIAL_FAMILY, chunk_size=10),
     # the paper's protocol on a GPU
     "full": Preset(
         name="full",
