@@ -71,16 +71,17 @@ PRESETS = {
         ),
     ),
     # CPU-sized over every suite's scenes (what is bundled; the fallback when no GPU is lent):
-    # ~55 min of demos + ~11 min of training on 2 cores. Two knobs make the vision shortcut at
-    # this scale (docs/USAGE.md, the knob study): long finetuning (12000 steps), and pretraining
-    # scenes that are not the headline suite's (the paper's OXE-vs-LIBERO split): the randomized
-    # pretraining layouts reuse the LIBERO-Object, -Goal and -10 bases' fixtures, never
-    # LIBERO-Spatial's, so CF-Spatial / CF-Focused are evaluated on a scene family that only
-    # finetuning (in-domain tasks only) has shown.
+    # ~55 min of demos + a few minutes of training on 2 cores. The knobs that make the vision
+    # shortcut here (docs/USAGE.md, the knob studies): pretraining scenes that are not the
+    # headline suite's (the paper's OXE-vs-LIBERO split: the randomized pretraining layouts reuse
+    # the LIBERO-Object, -Goal and -10 bases' fixtures, never LIBERO-Spatial's, so CF-Spatial /
+    # CF-Focused run on a scene family that only the in-domain finetuning has shown), and a short
+    # finetune (1500 steps; at 4000 and 12000 steps this all-suite policy follows the instruction
+    # more often than the layout's training task).
     "cpu_all": BundleConfig(
         preset="tiny",
         pretrain_steps=3000,
-        finetune_steps=12000,
+        finetune_steps=1500,
         lora_steps=500,
         lora_rank=4,
         data=demos.DataConfig(

@@ -280,14 +280,21 @@ def test_progress_schedule_inside_policy_and_clip():
 
 
 def test_cag_mix_identities():
-    a_u = jnp.array([[0.1, -0.7], [0.3, 0.9]], jnp.float32)
-    a_c = jnp.array([[0.4, 0.2], [-0.5, 0.9]], jnp.float32)
-    np.testing.assert_array_equal(cag_mix(a_u, a_c, 0.0), a_u)
-    np.testing.assert_allclose(cag_mix(a_u, a_c, 1.0), a_c, atol=ATOL)
-    np.testing.assert_allclose(cag_mix(a_u, a_c, 2.0), 2 * a_c - a_u, atol=ATOL)
-    per_row = cag_mix(a_u, a_c, jnp.array([0.0, 1.0]))
-    np.testing.assert_array_equal(per_row[0], a_u[0])
-    np.testing.assert_allclose(per_row[1], a_c[1], atol=ATOL)
+    k_u, k_c = jax.random.split(jax.random.PRNGKey(3))
+    # action dimensions of different magnitudes: where a_u + (a_c - a_u) rounds away from a_c
+    a_u = jax.random.normal(k_u, (64, 8, 7)) * jnp.logspace(-4, 0, 7)
+    a_c = jax.random.normal(k_c, (64, 8, 7))
+    mix = jax.jit(cag_mix)  # traced omega, as in the rollouts
+    # both ends are exact, bit for bit (omega = 1 is the conditional policy, 0 the prior)
+    np.testing.assert_array_equal(mix(a_u, a_c, jnp.float32(0.0)), a_u)
+    np.testing.assert_array_equal(mix(a_u, a_c, jnp.float32(1.0)), a_c)
+    np.testing.assert_allclose(mix(a_u, a_c, jnp.float32(2.0)), 2 * a_c - a_u, atol=ATOL)
+    np.testing.assert_allclose(
+        mix(a_u, a_c, jnp.float32(0.3)), a_u + 0.3 * (a_c - a_u), atol=ATOL
+    )  # Eq. 3's form
+    per_row = mix(a_u, a_c, jnp.tile(jnp.array([0.0, 1.0]), 32))
+    np.testing.assert_array_equal(per_row[0::2], a_u[0::2])
+    np.testing.assert_array_equal(per_row[1::2], a_c[1::2])
 
 
 def test_schedule_values():

@@ -158,7 +158,11 @@ class GuidanceConfig:
 
 
 def cag_mix(a_u: jax.Array, a_c: jax.Array, omega: jax.Array) -> jax.Array:
-    """Paper Eq. 3: ``a_u + omega * (a_c - a_u)``.
+    """Paper Eq. 3, ``a_u + omega * (a_c - a_u)``, computed as ``(1 - omega) a_u + omega a_c``.
+
+    The two forms are equal in exact arithmetic; the second is exact at both ends in floating
+    point (omega = 0 gives ``a_u`` and omega = 1 gives ``a_c`` bit for bit, where the first leaves
+    one rounding of ``a_c - a_u``), so a guided rollout at omega = 1 is the unguided one.
 
     Args:
         a_u: f32[B, ...] unconditional branch.
@@ -166,11 +170,11 @@ def cag_mix(a_u: jax.Array, a_c: jax.Array, omega: jax.Array) -> jax.Array:
         omega: f32[] or f32[B] (traced); a per-trial omega aligns with the leading axis.
 
     Returns:
-        f32[B, ...]; exactly ``a_u`` at omega = 0, ``a_c`` up to one rounding at omega = 1.
+        f32[B, ...]; exactly ``a_u`` at omega = 0 and exactly ``a_c`` at omega = 1.
     """
     omega = jnp.asarray(omega, a_u.dtype)
     omega = omega.reshape(omega.shape + (1,) * (a_u.ndim - omega.ndim))
-    return a_u + omega * (a_c - a_u)
+    return (1 - omega) * a_u + omega * a_c
 
 
 def null_tokens_like(tokens: jax.Array) -> jax.Array:
