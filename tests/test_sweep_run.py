@@ -24,7 +24,9 @@ class Killed(Exception):
 def _rows(run_dir):
     with open(run_dir / "trials.csv") as f:
         rows = list(csv.DictReader(f))
-    return sorted(rows, key=lambda r: (r["guidance"], int(r["task_index"]), float(r["omega"]), int(r["seed"])))
+    return sorted(
+        rows, key=lambda r: (r["guidance"], int(r["task_index"]), float(r["omega"]), int(r["seed"]))
+    )
 
 
 @pytest.fixture(scope="module")
