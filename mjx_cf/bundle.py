@@ -71,7 +71,7 @@ PRESETS = {
         ),
     ),
     # CPU-sized over every suite's scenes (what is bundled; the fallback when no GPU is lent):
-    # ~55 min of demos + a few minutes of training on 2 cores. The knobs that make the vision
+    # ~38 min of demos + ~3 min of training on 2 cores. The knobs that make the vision
     # shortcut here (docs/USAGE.md, the knob studies): pretraining scenes that are not the
     # headline suite's (the paper's OXE-vs-LIBERO split: the randomized pretraining layouts reuse
     # the LIBERO-Object, -Goal and -10 bases' fixtures, never LIBERO-Spatial's, so CF-Spatial /

@@ -109,8 +109,8 @@ def test_sharded_over_eight_devices_equals_one_device(setup, single):
     # Per-device batch shapes differ (2 vs 12 trials) and XLA's vectorization of float32 sums
     # differs with them (seen: 9e-6 m), which contact-rich rollouts amplify. So: the first touch
     # (which object, at which step) exactly and grasp positions to 0.1 mm on every trial; the
-    # episode-long latches (every object touched, grounding, success) exactly on all trials but
-    # one (seen: a late marginal brush of one object flipping in 1 of 11 trials). A sharding bug
+    # episode-long latches (every object touched, faithful/biased grounding) exactly on all but
+    # one trial (seen: a late marginal brush of one object flipping in 1 of 11). A sharding bug
     # (trials or seeds misaligned across devices) changes first touches on most trials.
     for f in ("first_touched", "first_touch_step"):
         np.testing.assert_array_equal(a[f], b[f], err_msg=f)

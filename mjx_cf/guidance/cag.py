@@ -162,7 +162,9 @@ def cag_mix(a_u: jax.Array, a_c: jax.Array, omega: jax.Array) -> jax.Array:
 
     The two forms are equal in exact arithmetic; the second is exact at both ends in floating
     point (omega = 0 gives ``a_u`` and omega = 1 gives ``a_c`` bit for bit, where the first leaves
-    one rounding of ``a_c - a_u``), so a guided rollout at omega = 1 is the unguided one.
+    one rounding of ``a_c - a_u``). A whole guided rollout at omega = 1 still differs from an
+    unguided one in the last bits: the fused two-branch call is another compiled program than the
+    conditional policy alone (docs/USAGE.md, the sweep).
 
     Args:
         a_u: f32[B, ...] unconditional branch.
