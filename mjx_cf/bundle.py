@@ -4,7 +4,8 @@ The recipe (the paper's, at toy scale), each stage a library call:
 
 1. demos: the pretraining corpus (randomized layouts, language decides) and the finetuning corpus
    (LIBERO layouts with their in-domain tasks only, `lout_demos` per counterfactual task);
-2. per head (l1, flow): ``pre`` = VLA pretrained on the randomized corpus; then from ``pre``
+2. per head (l1, flow): ``pre`` = VLA pretrained on the randomized corpus (a
+   ``pretrain_language_dropout`` share of its instructions nulled); then from ``pre``
    ``vla`` (finetuned VLA, language on), ``va`` (R5: same finetune, language dropped),
    ``vla_dropout`` (R2: finetune with random language dropout), and from ``vla``
    ``va_lora`` (R4: LoRA adapters on the VLA with language dropped, merged);
@@ -36,6 +37,7 @@ from mjx_cf.data import demos
 from mjx_cf.evaluate.sweep import CHECKPOINT_DIR
 from mjx_cf.policies import checkpoint as ckpt
 from mjx_cf.policies import training
+from mjx_cf.policies.config import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,12 +49,28 @@ class BundleConfig:
     finetune_steps: int = 4000
     lora_steps: int = 2000
     lora_rank: int = 8
+    # share of pretraining examples whose instruction is the null instruction (0 = none): real
+    # VLA pretraining mixes in episodes without a usable instruction (many Open-X datasets have
+    # empty or generic ones), which makes the null instruction an in-distribution input
+    pretrain_language_dropout: float = 0.0
     heads: tuple[str, ...] = ("l1", "flow")
     data: demos.DataConfig = demos.DataConfig()
 
+    def __post_init__(self):
+        if not 0.0 <= self.pretrain_language_dropout < 1.0:
+            raise ConfigError(
+                "pretrain_language_dropout is the share of null instructions in pretraining and "
+                f"must be in [0, 1), got {self.pretrain_language_dropout}"
+            )
+
+
+# pretraining scenes away from LIBERO-Spatial's (CF-Spatial / CF-Focused are evaluated on a scene
+# family only the in-domain finetuning has shown: the knob studies in docs/USAGE.md)
+_HELD_OUT_PRETRAIN = ("libero_object/0", "libero_goal/0", "libero_10/0")
 
 PRESETS = {
-    "default": BundleConfig(),
+    # the GPU recipe: the paper's 50 demos per in-domain task, the default model
+    "default": BundleConfig(data=demos.DataConfig(pretrain_layouts=_HELD_OUT_PRETRAIN)),
     # CPU-sized, LIBERO-Spatial scenes only (CF-Spatial, CF-Focused): ~16 min on 2 cores
     "cpu": BundleConfig(
         preset="tiny",
@@ -85,7 +103,7 @@ PRESETS = {
         lora_steps=500,
         lora_rank=4,
         data=demos.DataConfig(
-            pretrain_layouts=("libero_object/0", "libero_goal/0", "libero_10/0"),
+            pretrain_layouts=_HELD_OUT_PRETRAIN,
             pretrain_tasks=96,
             pretrain_demos_per_task=2,
             lin_demos=10,
@@ -138,6 +156,14 @@ def _train(
         json.dumps({"seconds": time.time() - t0, "step": int(getattr(res, "step", steps))})
     )
     return out
+
+
+def _train_pre(work: Path, name: str, data_dir: Path, cfg: BundleConfig, head: str) -> Path:
+    """The pretraining stage: the VLA on the randomized corpus (with `pretrain_language_dropout`
+    of its instructions replaced by the null instruction)."""
+    p = cfg.pretrain_language_dropout
+    variant, extra = ("vla_dropout", (f"train.language_dropout={p}",)) if p > 0 else ("vla", ())
+    return _train(work, name, data_dir, cfg, variant, cfg.pretrain_steps, None, head, extra)
 
 
 def _workers(argv_list: list[list[str]], jobs: int) -> None:
@@ -216,9 +242,7 @@ def run(
         _workers([argv(f"heads={h}") for h in cfg.heads], min(jobs, len(cfg.heads)))
     exported = {}
     for head in cfg.heads:
-        pre = _train(
-            work, f"pre_{head}", data_dirs["pretrain"], cfg, "vla", cfg.pretrain_steps, None, head
-        )
+        pre = _train_pre(work, f"pre_{head}", data_dirs["pretrain"], cfg, head)
         vla = _train(
             work, f"vla_{head}", data_dirs["finetune"], cfg, "vla", cfg.finetune_steps, pre, head
         )
@@ -295,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs < 1:
         print(f"error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return 2
-    from mjx_cf.policies.config import ConfigError, apply_overrides
+    from mjx_cf.policies.config import apply_overrides
 
     try:
         cfg = apply_overrides(PRESETS[args.preset], args.set)

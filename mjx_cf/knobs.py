@@ -4,7 +4,7 @@ training knobs make (or remove) the vision shortcut.
 Each point is the bundle preset (``--preset``, default ``cpu``: LIBERO-Spatial scenes) with some
 `BundleConfig` overrides; the first point is the preset itself. For every point the recipe's VLA and
 VA (R5) are trained (l1 head) — demos cached per group and shared by every point, the pretrained
-base shared by the points with the same pretraining corpus and steps, ``pretrain_steps=0`` = no
+base shared by the points with the same pretraining corpus, steps and null share, ``pretrain_steps=0`` = no
 pretraining — and then evaluated on the same trials (same seeds, same initial states) without
 guidance and with CAG-VA at each ``--omega``. Policies are traced parameters, so one compiled
 program per (bucket, guidance program) serves every point.
@@ -54,7 +54,8 @@ class Point:
 
     @property
     def slug(self) -> str:
-        return "preset" if not self.overrides else _hash(self.overrides)
+        """Run-directory key: the resolved config, so a changed preset never reuses old runs."""
+        return _hash(dataclasses.asdict(self.cfg))
 
 
 def _hash(obj) -> str:
@@ -114,8 +115,8 @@ def train_point(out: Path, point: Point, log=print) -> dict[str, Path]:
     pre = None
     if cfg.pretrain_steps > 0:
         pretrain = _corpus(out, cfg.data, "pretrain", log)
-        tag = _hash((pretrain.name, cfg.preset, cfg.pretrain_steps))
-        pre = bundle._train(out, f"pre-{tag}", pretrain, cfg, "vla", cfg.pretrain_steps, None, HEAD)
+        tag = _hash((pretrain.name, cfg.preset, cfg.pretrain_steps, cfg.pretrain_language_dropout))
+        pre = bundle._train_pre(out, f"pre-{tag}", pretrain, cfg, HEAD)
     paths = {}
     for variant in ("vla", "va"):
         run = bundle._train(
@@ -275,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     results = dict(done)
     for point in points:
         paths = train_point(out, point)
-        if point.label in results:
+        if results.get(point.label, {}).get("bundle_config") == dataclasses.asdict(point.cfg):
             continue
         study = study or Study(args.suite, args.trials, omegas, args.seed, rcfg, paths)
         recs, seconds = study.run(paths)

@@ -122,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         records, sweep.out, config=config, seeds={"base_seed": sweep.seed, "trials": sweep.trials},
         device=device,
     )  # fmt: skip
-    tables.print_table(tables.cf_table(records))
+    if any(tables.is_cf_suite(r["suite"]) for r in records):
+        tables.print_table(tables.cf_table(records))
     if any(not tables.is_cf_suite(r["suite"]) for r in records):
         tables.print_table(tables.in_domain_table(records))
     sps = stats["control_steps"] / max(stats["seconds"], 1e-9)

@@ -3,6 +3,7 @@ compiles; `python -m mjx_cf.knobs --preset tiny ...` is in docs/USAGE.md.)"""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -23,6 +24,21 @@ def test_points_start_with_the_preset_then_points_then_the_grid():
     assert len({p.slug for p in pts}) == len(pts)  # each point trains into its own runs
 
 
+def test_run_dirs_follow_the_resolved_config_not_the_override_text(monkeypatch):
+    # a point's runs are reused only while its whole config is the same: editing the preset
+    # (here: its finetune length) gives the preset point new run dirs
+    before = knobs.make_points("tiny", ["pretrain_language_dropout=0.1"], [])
+    monkeypatch.setitem(
+        knobs.bundle.PRESETS,
+        "tiny",
+        dataclasses.replace(knobs.bundle.PRESETS["tiny"], finetune_steps=41),
+    )
+    after = knobs.make_points("tiny", ["pretrain_language_dropout=0.1"], [])
+    assert [p.label for p in before] == [p.label for p in after]
+    assert all(a.slug != b.slug for a, b in zip(after, before, strict=True))
+    assert after[1].cfg.pretrain_language_dropout == 0.1
+
+
 def test_duplicate_points_run_once():
     pts = knobs.make_points("tiny", ["data.lin_demos=3", "data.lin_demos=3"], ["data.lin_demos=3"])
     assert [p.label for p in pts] == ["preset", "data.lin_demos=3"]
@@ -35,6 +51,7 @@ def test_duplicate_points_run_once():
         ([], ["finetune_steps"], "KEY=V1,V2"),
         (["finetune_steps=0"], [], "finetune_steps >= 1"),
         (["pretrain_steps=-1"], [], "pretrain_steps >= 0"),
+        (["pretrain_language_dropout=1"], [], "pretrain_language_dropout"),
     ],
 )
 def test_bad_points_are_named(point, grid, match):
