@@ -166,6 +166,33 @@ def _train_pre(work: Path, name: str, data_dir: Path, cfg: BundleConfig, head: s
     return _train(work, name, data_dir, cfg, variant, cfg.pretrain_steps, None, head, extra)
 
 
+WORK_CONFIG = "bundle_config.json"
+
+
+def check_work_dir(cfg: BundleConfig, work: Path) -> None:
+    """Records the recipe in ``work`` on first use; raises ConfigError when ``work`` was made with
+    a different one (its finished stages would be reused as if they were this recipe's).
+
+    ``heads`` is not compared: each head's stages have their own run dirs.
+    """
+    current = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+    current.pop("heads")
+    path = work / WORK_CONFIG
+    if not path.exists():
+        path.write_text(json.dumps(current, indent=2))
+        return
+    stored = json.loads(path.read_text())
+    diffs = sorted(k for k in stored.keys() | current.keys() if stored.get(k) != current.get(k))
+    if diffs:
+        raise ConfigError(
+            f"work dir {work} was made with another recipe (differs in: {', '.join(diffs)}; "
+            f"see {path}); its finished stages would be reused as this one's. Use a new --work, "
+            f"or delete {work}/runs, {work}/export, {work}/data/pretrain, {work}/data/finetune "
+            f"and {path} to retrain here (the demo groups in {work}/data/*.parts are cached by "
+            "content and reused)"
+        )
+
+
 def _workers(argv_list: list[list[str]], jobs: int) -> None:
     """Runs `python -m mjx_cf.bundle ARGV` for each argv, `jobs` at a time, sharing the device."""
     env = {
@@ -205,6 +232,7 @@ def run(
     (preset, --set overrides): the CLI arguments that rebuild `cfg` in a worker).
     """
     work.mkdir(parents=True, exist_ok=True)
+    check_work_dir(cfg, work)
     if jobs > 1 and worker_argv is None:
         raise ValueError("jobs > 1 needs worker_argv=(bundle preset, overrides) to rebuild cfg")
     preset, sets = worker_argv or ("", [])
@@ -335,6 +363,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     try:
         out = run(cfg, Path(args.work), args.export, args.jobs, worker_argv)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         print(

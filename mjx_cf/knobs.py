@@ -4,8 +4,8 @@ training knobs make (or remove) the vision shortcut.
 Each point is the bundle preset (``--preset``, default ``cpu``: LIBERO-Spatial scenes) with some
 `BundleConfig` overrides; the first point is the preset itself. For every point the recipe's VLA and
 VA (R5) are trained (l1 head) — demos cached per group and shared by every point, the pretrained
-base shared by the points with the same pretraining corpus, steps and null share, ``pretrain_steps=0`` = no
-pretraining — and then evaluated on the same trials (same seeds, same initial states) without
+base shared by the points with the same pretraining corpus, steps and null share,
+``pretrain_steps=0`` = no pretraining — and then evaluated on the same trials (same seeds, same initial states) without
 guidance and with CAG-VA at each ``--omega``. Policies are traced parameters, so one compiled
 program per (bucket, guidance program) serves every point.
 
@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import hashlib
 import itertools
+import json
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -51,6 +52,11 @@ class Point:
     @property
     def label(self) -> str:
         return " ".join(self.overrides) or "preset"
+
+    @property
+    def record(self) -> dict:
+        """The resolved config as stored in knobs.json (JSON types: tuples become lists)."""
+        return json.loads(json.dumps(dataclasses.asdict(self.cfg), default=str))
 
     @property
     def slug(self) -> str:
@@ -276,13 +282,13 @@ def main(argv: list[str] | None = None) -> int:
     results = dict(done)
     for point in points:
         paths = train_point(out, point)
-        if results.get(point.label, {}).get("bundle_config") == dataclasses.asdict(point.cfg):
+        if results.get(point.label, {}).get("bundle_config") == point.record:
             continue
         study = study or Study(args.suite, args.trials, omegas, args.seed, rcfg, paths)
         recs, seconds = study.run(paths)
         results[point.label] = {
             "overrides": list(point.overrides),
-            "bundle_config": dataclasses.asdict(point.cfg),
+            "bundle_config": point.record,
             "checkpoints": {k: str(v) for k, v in paths.items()},
             "eval_seconds": seconds,
             "rates": summarize(point, recs),
