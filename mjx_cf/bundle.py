@@ -169,13 +169,18 @@ def _train_pre(work: Path, name: str, data_dir: Path, cfg: BundleConfig, head: s
 WORK_CONFIG = "bundle_config.json"
 
 
+def config_record(cfg: BundleConfig) -> dict:
+    """``cfg`` as it reads back from JSON (tuples become lists): what is stored and compared."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
 def check_work_dir(cfg: BundleConfig, work: Path) -> None:
     """Records the recipe in ``work`` on first use; raises ConfigError when ``work`` was made with
     a different one (its finished stages would be reused as if they were this recipe's).
 
     ``heads`` is not compared: each head's stages have their own run dirs.
     """
-    current = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+    current = config_record(cfg)
     current.pop("heads")
     path = work / WORK_CONFIG
     if not path.exists():
@@ -320,7 +325,7 @@ def run(
                 shutil.rmtree(dst)
             shutil.copytree(src, dst)
         meta = {
-            "bundle_config": dataclasses.asdict(cfg),
+            "bundle_config": config_record(cfg),
             "device": str(jax.devices()[0].device_kind),
         }
         (CHECKPOINT_DIR / "BUNDLE.json").write_text(json.dumps(meta, indent=2, default=str))

@@ -5,9 +5,9 @@ Each point is the bundle preset (``--preset``, default ``cpu``: LIBERO-Spatial s
 `BundleConfig` overrides; the first point is the preset itself. For every point the recipe's VLA and
 VA (R5) are trained (l1 head) — demos cached per group and shared by every point, the pretrained
 base shared by the points with the same pretraining corpus, steps and null share,
-``pretrain_steps=0`` = no pretraining — and then evaluated on the same trials (same seeds, same initial states) without
-guidance and with CAG-VA at each ``--omega``. Policies are traced parameters, so one compiled
-program per (bucket, guidance program) serves every point.
+``pretrain_steps=0`` = no pretraining — and then evaluated on the same trials (same seeds, same
+initial states) without guidance and with CAG-VA at each ``--omega``. Policies are traced
+parameters, so one compiled program per (bucket, guidance program) serves every point.
 
 Writes ``OUT/knobs.json`` (every rate with its Wilson interval, per point) and ``OUT/knobs.md``;
 finished trainings and evaluated points are kept, so a rerun continues a killed study.
@@ -19,7 +19,6 @@ import argparse
 import dataclasses
 import hashlib
 import itertools
-import json
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -56,7 +55,7 @@ class Point:
     @property
     def record(self) -> dict:
         """The resolved config as stored in knobs.json (JSON types: tuples become lists)."""
-        return json.loads(json.dumps(dataclasses.asdict(self.cfg), default=str))
+        return bundle.config_record(self.cfg)
 
     @property
     def slug(self) -> str:

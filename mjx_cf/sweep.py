@@ -122,10 +122,9 @@ def main(argv: list[str] | None = None) -> int:
         records, sweep.out, config=config, seeds={"base_seed": sweep.seed, "trials": sweep.trials},
         device=device,
     )  # fmt: skip
-    if any(tables.is_cf_suite(r["suite"]) for r in records):
-        tables.print_table(tables.cf_table(records))
-    if any(not tables.is_cf_suite(r["suite"]) for r in records):
-        tables.print_table(tables.in_domain_table(records))
+    for table in (tables.cf_table(records), tables.in_domain_table(records)):
+        if table.rows:  # as in the report: a table with no suite of its kind is left out
+            tables.print_table(table)
     sps = stats["control_steps"] / max(stats["seconds"], 1e-9)
     print(
         f"\n{len(records)} trials in {wall:.1f} s ({stats['compiles']} compiled programs, "
