@@ -158,13 +158,20 @@ def test_corrupt_or_mismatched_checkpoints_raise(vla_run, tmp_path):
         ckpt.load_policy(run)
 
     step_dir = run / ckpt.CHECKPOINT_DIR / "400"
+    # well-formed array data that is not what was saved (step 800's weights under step 400's
+    # metadata): orbax reads it without complaint; only the recorded checksum catches it
+    shutil.rmtree(step_dir / "policy")
+    shutil.copytree(run / ckpt.CHECKPOINT_DIR / "800" / "policy", step_dir / "policy")
+    with pytest.raises(ckpt.CheckpointError, match="corrupt: checksum"):
+        ckpt.load_policy(run, step=400)
     files = [f for f in (step_dir / "policy").rglob("*") if f.is_file()]
     biggest = max(files, key=lambda f: f.stat().st_size)  # the array data
     blob = bytearray(biggest.read_bytes())
     mid = len(blob) // 2
     blob[mid : mid + 16] = bytes(b ^ 0xFF for b in blob[mid : mid + 16])  # flipped bits
     biggest.write_bytes(bytes(blob))
-    with pytest.raises(ckpt.CheckpointError, match="corrupt: checksum"):
+    # caught by the checksum, or earlier by the compressed store's own framing
+    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
         ckpt.load_policy(run, step=400)
     biggest.write_bytes(bytes(blob[:1000]))  # truncated: caught by orbax / tensorstore
     with pytest.raises(ckpt.CheckpointError, match="corrupt"):

@@ -209,7 +209,7 @@ def restore_items(root: Path, step: int, targets: dict[str, Any]) -> dict[str, A
             args=ocp.args.Composite(**{k: ocp.args.StandardRestore(v) for k, v in targets.items()}),
         )
     except Exception as e:  # corrupt array data surfaces as various orbax / tensorstore errors
-        raise CheckpointError(f"cannot read checkpoint {root / str(step)} (corrupt?): {e}") from e
+        raise CheckpointError(f"checkpoint {root / str(step)} is corrupt or unreadable: {e}") from e
     finally:
         manager.close()
     expected = read_metadata(root, step)[2].get("checksums", {})
