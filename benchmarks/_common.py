@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_cf.metrics.io import describe_device, versions
+from mjx_cf.metrics.io import describe_device, host_cpu, versions
 
 TRACE_EVENT = "/jax/core/compile/jaxpr_trace_duration"
 LOWER_EVENT = "/jax/core/compile/jaxpr_to_mlir_module_duration"
@@ -57,8 +57,7 @@ def machine() -> dict[str, Any]:
         "jax": describe_device(),
         "host": {
             "node": platform.node(),
-            "cpu_count": os.cpu_count(),
-            "processor": platform.processor() or platform.machine(),
+            **host_cpu(),
             "platform": platform.platform(),
             "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         },

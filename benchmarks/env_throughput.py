@@ -27,6 +27,7 @@ from mujoco import rollout as mj_rollout
 
 from mjx_cf.env.env import Env
 from mjx_cf.grounding.parity import host_model
+from mjx_cf.metrics.io import host_cpu
 from mjx_cf.scenes import compile as C
 from mjx_cf.scenes.registry import get_suite
 
@@ -128,10 +129,7 @@ def main(argv=None) -> int:
         ),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "device": f"{dev.platform}:{dev.device_kind}",
-        "host": {
-            "cpu_count": os.cpu_count(),
-            "processor": platform.processor() or platform.machine(),
-        },
+        "host": host_cpu(),
         "versions": {
             "jax": jax.__version__,
             "mujoco": mujoco.__version__,

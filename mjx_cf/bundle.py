@@ -53,10 +53,15 @@ class BundleConfig:
     # VLA pretraining mixes in episodes without a usable instruction (many Open-X datasets have
     # empty or generic ones), which makes the null instruction an in-distribution input
     pretrain_language_dropout: float = 0.0
+    # seed of every training stage (initialisation, batch order, loss noise); the demos keep
+    # `data.seed`. 0 = the bundled runs; others are replicate runs of one recipe on the same demos
+    train_seed: int = 0
     heads: tuple[str, ...] = ("l1", "flow")
     data: demos.DataConfig = demos.DataConfig()
 
     def __post_init__(self):
+        if not isinstance(self.train_seed, int) or self.train_seed < 0:
+            raise ConfigError(f"train_seed must be an integer >= 0, got {self.train_seed!r}")
         if not 0.0 <= self.pretrain_language_dropout < 1.0:
             raise ConfigError(
                 "pretrain_language_dropout is the share of null instructions in pretraining and "
@@ -146,7 +151,8 @@ def _train(
     out = work / "runs" / name
     if (out / "DONE").exists():
         return out
-    overrides = [f"train.steps={steps}", f"model.head={head}", *extra]
+    overrides = [f"train.steps={steps}", f"train.seed={cfg.train_seed}", f"model.head={head}"]
+    overrides += extra
     if init is not None:
         overrides = [o for o in overrides if not o.startswith("model.head")]
     rc = training.make_run_config(cfg.preset, variant, overrides, init)
@@ -169,9 +175,18 @@ def _train_pre(work: Path, name: str, data_dir: Path, cfg: BundleConfig, head: s
 WORK_CONFIG = "bundle_config.json"
 
 
+def recipe(cfg: BundleConfig) -> dict:
+    """``cfg`` as a dict, without ``train_seed`` where it is 0: recipes recorded before that
+    field existed (work dirs, knob-study run dirs) still match their own runs."""
+    d = dataclasses.asdict(cfg)
+    if d["train_seed"] == 0:
+        del d["train_seed"]
+    return d
+
+
 def config_record(cfg: BundleConfig) -> dict:
     """``cfg`` as it reads back from JSON (tuples become lists): what is stored and compared."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+    return json.loads(json.dumps(recipe(cfg), default=str))
 
 
 def check_work_dir(cfg: BundleConfig, work: Path) -> None:

@@ -60,7 +60,7 @@ class Point:
     @property
     def slug(self) -> str:
         """Run-directory key: the resolved config, so a changed preset never reuses old runs."""
-        return _hash(dataclasses.asdict(self.cfg))
+        return _hash(bundle.recipe(self.cfg))
 
 
 def _hash(obj) -> str:
@@ -120,7 +120,8 @@ def train_point(out: Path, point: Point, log=print) -> dict[str, Path]:
     pre = None
     if cfg.pretrain_steps > 0:
         pretrain = _corpus(out, cfg.data, "pretrain", log)
-        tag = _hash((pretrain.name, cfg.preset, cfg.pretrain_steps, cfg.pretrain_language_dropout))
+        key = (pretrain.name, cfg.preset, cfg.pretrain_steps, cfg.pretrain_language_dropout)
+        tag = _hash(key + ((cfg.train_seed,) if cfg.train_seed else ()))
         pre = bundle._train_pre(out, f"pre-{tag}", pretrain, cfg, HEAD)
     paths = {}
     for variant in ("vla", "va"):

@@ -32,3 +32,25 @@ def test_the_cli_refuses_another_recipe_before_any_work(tmp_path, capsys):
     assert rc == 2
     assert "pretrain_language_dropout" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing generated or trained
+
+
+def test_train_seed_makes_a_replicate_run_and_is_recorded_only_when_set(tmp_path, monkeypatch):
+    assert "train_seed" not in bundle.config_record(TINY)  # older work dirs still match
+    rep = dataclasses.replace(TINY, train_seed=3)
+    assert bundle.config_record(rep)["train_seed"] == 3
+    bundle.check_work_dir(TINY, tmp_path)
+    with pytest.raises(ConfigError, match="train_seed"):
+        bundle.check_work_dir(rep, tmp_path)
+    with pytest.raises(ConfigError, match="train_seed must be an integer >= 0"):
+        dataclasses.replace(TINY, train_seed=-1)
+
+    seen = []  # every training stage gets the seed (the demos keep data.seed)
+    monkeypatch.setattr(
+        bundle.training, "make_run_config", lambda preset, variant, ov, init: seen.append(ov)
+    )
+    monkeypatch.setattr(
+        bundle.training, "train", lambda rc, data, out, **k: out.mkdir(parents=True)
+    )
+    bundle._train(tmp_path, "vla", tmp_path, rep, "vla", 5, None, "l1")
+    bundle._train_pre(tmp_path, "pre", tmp_path, rep, "l1")
+    assert all("train.seed=3" in ov for ov in seen) and len(seen) == 2

@@ -52,6 +52,7 @@ def test_duplicate_points_run_once():
         (["finetune_steps=0"], [], "finetune_steps >= 1"),
         (["pretrain_steps=-1"], [], "pretrain_steps >= 0"),
         (["pretrain_language_dropout=1"], [], "pretrain_language_dropout"),
+        (["train_seed=-1"], [], "train_seed"),
     ],
 )
 def test_bad_points_are_named(point, grid, match):

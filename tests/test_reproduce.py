@@ -103,6 +103,7 @@ def _check_report(out) -> None:
 def _check_verdict_lines(out) -> dict:
     results = json.loads((out / "results.json").read_text())
     assert results["versions"]["jax"] and results["device"]["summary"]
+    assert results["device"]["cpu"]["cpu_count"] >= 1 and "model" in results["device"]["cpu"]
     assert results["seeds"]["validation_trials"][0] > results["seeds"]["evaluation_trials"][1]
     md = (out / "REPRODUCTION.md").read_text()
     lines = [ln for ln in md.splitlines() if ln.startswith("- **")]

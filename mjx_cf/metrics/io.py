@@ -288,6 +288,30 @@ def versions() -> dict[str, str | None]:
     return out
 
 
+# the x86 vector extensions XLA's CPU backend compiles for: float results (and so chaotic
+# rollouts and trained weights) are reproducible on one machine, not across ones that differ here
+_ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "avx512_fp16", "amx_tile")
+
+
+def host_cpu() -> dict[str, Any]:
+    """This host's CPU: model name, logical cores and the vector extensions XLA uses."""
+    model, flags = platform.processor() or platform.machine(), set()
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name":
+                    model = value.strip()
+                elif key.strip() in ("flags", "Features"):
+                    flags = set(value.split())
+                    break
+    return {
+        "model": model,
+        "cpu_count": os.cpu_count(),
+        "isa": [f for f in _ISA_FLAGS if f in flags],
+    }
+
+
 def describe_device() -> dict[str, Any]:
     """The JAX devices of this process (of every process, in a multi-process run: then with
     ``num_processes``): backend, count, kinds and a one-line summary."""
@@ -301,6 +325,7 @@ def describe_device() -> dict[str, Any]:
         "device_kinds": kinds,
         "summary": f"{len(devices)} x {', '.join(kinds)} ({jax.default_backend()})",
         "host": platform.node(),
+        "cpu": host_cpu(),
     }
     if jax.process_count() > 1:
         out["num_processes"] = jax.process_count()
