@@ -93,7 +93,7 @@ PRESETS = {
             episode_steps=70,
         ),
     ),
-    # CPU-sized over every suite's scenes (what is bundled; the fallback when no GPU is lent):
+    # CPU-sized over every suite's scenes, tiny model (bundled until 2026-12-17; its knob studies):
     # ~38 min of demos + ~3 min of training on 2 cores. The knobs that make the vision
     # shortcut here (docs/USAGE.md, the knob studies): pretraining scenes that are not the
     # headline suite's (the paper's OXE-vs-LIBERO split: the randomized pretraining layouts reuse
@@ -135,6 +135,13 @@ PRESETS = {
         ),
     ),
 }
+
+# What is bundled: the cpu_all data and stages with the `default` model (d_model 64, 2 layers,
+# batch 256) instead of the tiny one. Chosen on validation seed 101 (docs/USAGE.md): at the tiny
+# model size the shortcut was of the order of the run-to-run spread; at this size the VLA solves
+# the in-domain tasks (100%) and still follows the layout's training task under a counterfactual
+# instruction more often than the instruction. ~45 min of training for both heads on 2 cores.
+PRESETS["cpu_all_default"] = dataclasses.replace(PRESETS["cpu_all"], preset="default")
 
 
 def _train(

@@ -1,17 +1,29 @@
 #!/usr/bin/env bash
 # The benchmark rows still missing on the GPU, in one device call (<= 600 s):
-#   bash tools/gpu_bench_short.sh OUT   -> OUT/*.json, OUT/logs.tgz, OUT/nvidia_smi.txt (<= 8 files; <= 10 min)
+#   bash tools/gpu_bench_short.sh OUT [DEADLINE_S]  -> OUT/*.json, OUT/logs.tgz, OUT/nvidia_smi.txt (<= 8 files)
+# Each benchmark runs under its own timeout, cut to what is left of DEADLINE_S (default 570);
+# one that does not fit is skipped. A JSON is rewritten after each measurement, so a benchmark
+# stopped by its timeout keeps what it measured.
 set -u
-OUT=${1:?out}; mkdir -p "$OUT"; LOG=/tmp/bench_logs; mkdir -p "$LOG"
+OUT=${1:?out}; DEADLINE=${2:-570}; mkdir -p "$OUT"; LOG=/tmp/bench_logs; mkdir -p "$LOG"
+T0=$(date +%s)
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/nvidia_smi.txt" 2>&1
-b() { local s=$1 n=$2; shift 2; echo "=== $n ($s s) $(date +%T)"; timeout -k 5 "$s" python -m "benchmarks.$n" "$@" --json "$OUT/$n.json" > "$LOG/$n.log" 2>&1; echo "exit $?"; grep -v -i warp "$LOG/$n.log" | tail -n 25; }
+b() {
+  local s=$1 n=$2; shift 2
+  local left=$(( DEADLINE - 10 - ($(date +%s) - T0) )); (( s > left )) && s=$left
+  if (( s < 45 )); then echo "=== $n skipped ($s s left)"; return; fi
+  echo "=== $n ($s s) $(date +%T)"
+  timeout -k 5 "$s" python -m "benchmarks.$n" "$@" --json "$OUT/$n.json" > "$LOG/$n.log" 2>&1
+  echo "exit $?"; grep -v -i warp "$LOG/$n.log" | tail -n 25
+}
 # budgets from the 2026-12-15 H100 run: compiles there are 30-50 s per 3-4 rollout programs, so
 # each call times few variants (the rows already measured are in benchmarks/README.md)
 b 150 cag_step --batches 1024 --heads l1,flow --variants env,vla,cag_va,cag_tf,naive_va --steps 4 --repeats 1 --compile-threads 4
-b 120 omega_sweep --trials 10 --modes loop --compile-threads 2
-b 200 suite_throughput --trials 10 --compile-threads 10
 b 100 env_throughput --batches 4096 --steps 20 --c-batch 64
+b 100 train_throughput --presets tiny,default,large --heads l1,flow --variants vla --steps 200
+b 200 suite_throughput --trials 10 --compile-threads 10
+b 120 omega_sweep --trials 10 --modes loop --compile-threads 2
 # fidelity (MJX vs C MuJoCo) is device-independent in what it measures: run it on CPU
 tar -C "$LOG" -czf "$OUT/logs.tgz" .
 ls -l "$OUT"

@@ -114,7 +114,10 @@ def plot_omega_curves(
                     ax.set_ylabel(f"{metric.capitalize()} (%)")
                 ax.grid(alpha=0.3)
         axes[0][0].legend(fontsize=7, loc="best")
-        fig.suptitle(f"head={head}, guidance={guidance} ({100 * confidence:g}% Wilson bands)")
+        # two lines: one suite's figure is 3.5 in wide, too narrow for the title on one line
+        fig.suptitle(
+            f"head={head}, guidance={guidance}\n({100 * confidence:g}% Wilson bands)", fontsize=10
+        )
         paths.append(save_figure(fig, Path(out_dir) / f"omega_{slug(head)}_{slug(guidance)}.png"))
     return paths
 

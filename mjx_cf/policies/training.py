@@ -283,8 +283,13 @@ def sample_batch(
 
 
 @functools.lru_cache(maxsize=16)
-def _jitted_step(graphdef: nnx.GraphDef, config: RunConfig):
-    # cached so repeated/resumed runs of one config share a compile
+def jitted_train_step(graphdef: nnx.GraphDef, config: RunConfig):
+    """``step(state, data, data_key) -> (state, metrics)``: the jitted step ``train`` runs.
+
+    Draws the batch from device arrays ``data`` with ``fold_in(data_key, state.step)``, then one
+    ``train_step``; ``state`` is donated. Cached per (graphdef, config), so repeated or resumed
+    runs of one config (and benchmarks) share a compile.
+    """
     train_step = make_train_step(graphdef, config)
     batch_size = config.train.batch_size
 
@@ -462,7 +467,7 @@ def train(
     train_cfg = config.train
     data_arrays = device_data(dataset, config.model)
     data_key = jax.random.fold_in(jax.random.key(train_cfg.seed), DATA_STREAM)
-    step_fn = _jitted_step(graphdef, config)
+    step_fn = jitted_train_step(graphdef, config)
     manager = ckpt.make_manager(root, max_to_keep=train_cfg.max_to_keep)
     metrics_path = run_dir / ckpt.METRICS_FILE
     start = int(state.step)

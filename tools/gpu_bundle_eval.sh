@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The GPU recipe end to end in resumable device calls (each <= 10 min, machine kept warm):
+#   bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]
+# 1. trains the `default` bundle preset (python -m mjx_cf.bundle; demo groups and finished runs
+#    are cached in runs/gpu_bundle, so a call that runs out of time resumes in the next one),
+# 2. once it is exported, evaluates those checkpoints (L1 head, evaluation seed 7) on CF-Spatial
+#    and the in-domain LIBERO-Spatial tasks: no guidance, CAG-VA at omega 1.5 and 2 (the scales
+#    chosen on validation seed 101 for the bundled CPU checkpoints), and Tab. I's V only / L only
+#    (chunks in runs/gpu_eval: resumed by the next call).
+# writes OUT/bundle.log, OUT/checkpoints.tgz, OUT/manifests.tgz, OUT/sweep.log, OUT/report.tgz
+set -uo pipefail
+OUT=${1:?out dir}; DEADLINE=${2:-560}; TRIALS=${3:-10}
+T0=$(date +%s); left() { echo $(( DEADLINE - ($(date +%s) - T0) )); }
+export PYTHONUNBUFFERED=1
+WORK=$PWD/runs/gpu_bundle; RUN=$PWD/runs/gpu_eval
+mkdir -p "$OUT" "$WORK"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+{ time timeout $(( $(left) - 30 )) python -m mjx_cf.bundle --work "$WORK" --preset default --jobs 4 --export ; } 2>&1 \
+  | grep -v -i "warp\|it/s\]\|ep/s\]" | tee -a "$OUT/bundle.log"
+rc=${PIPESTATUS[0]}
+tar -C "$WORK" -czf "$OUT/manifests.tgz" $(cd "$WORK" && ls data/*/manifest.json runs/*/DONE 2>/dev/null)
+if [ "$rc" != 0 ]; then echo "bundle unfinished (exit $rc): call again to resume"; ls -la "$OUT"; exit 0; fi
+tar -czf "$OUT/checkpoints.tgz" mjx_cf/checkpoints
+if [ -f "$RUN/run.json" ]; then R=--resume; else R=--overwrite; fi
+{ time timeout $(( $(left) - 15 )) python -m mjx_cf.sweep --out "$RUN" $R --suite cf_spatial libero_spatial \
+    --trials "$TRIALS" --omega 1.5,2 --guidance none va vision_only language_only --chunk-size 4096 ; } 2>&1 \
+  | grep -v -i "warp\|trial/s\]\|trials_per_s" | tee -a "$OUT/sweep.log"
+tar -C "$RUN" -czf "$OUT/report.tgz" $(cd "$RUN" && ls -d report.md results.json trials.csv run.json tables figures 2>/dev/null)
+ls -la "$OUT"
