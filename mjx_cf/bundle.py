@@ -139,8 +139,9 @@ PRESETS = {
 # What is bundled: the cpu_all data and stages with the `default` model (d_model 64, 2 layers,
 # batch 256) instead of the tiny one. Chosen on validation seed 101 (docs/USAGE.md): at the tiny
 # model size the shortcut was of the order of the run-to-run spread; at this size the VLA solves
-# the in-domain tasks (100%) and still follows the layout's training task under a counterfactual
-# instruction more often than the instruction. ~45 min of training for both heads on 2 cores.
+# the in-domain tasks (100%), and in one of two training runs (train_seed 0, the bundled one) it
+# follows the layout's training task under a counterfactual instruction more often than the
+# instruction; the other run does not. ~70 min of training for both heads on 2 shared cores.
 PRESETS["cpu_all_default"] = dataclasses.replace(PRESETS["cpu_all"], preset="default")
 
 
