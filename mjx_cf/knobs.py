@@ -202,25 +202,27 @@ def markdown(rows: Sequence[dict], header: str) -> str:
     lines = [
         header,
         "",
-        "| Point | Guidance | ω | n/task | " + " | ".join(c[2] for c in cols) + " |",
+        "| Point | Guidance | ω | trials | " + " | ".join(c[2] for c in cols) + " |",
         "|---" * (4 + len(cols)) + "|",
     ]
     for point, guidance, omega in keys:
         cells = []
-        n = ""
         for s, m, _ in cols:
             r = by.get((point, guidance, omega, s))
-            if r is None:
-                cells.append("")
-                continue
-            n = n or str(r["n"] // len(get_suite(s)))
-            cells.append(f"{100 * r[m]['rate']:.0f}")
+            cells.append("" if r is None else f"{100 * r[m]['rate']:.0f}")
+        # valid trials per suite, in column order (invalid trials are left out of every rate)
+        n = " / ".join(
+            str(by[point, guidance, omega, s]["n"])
+            for s in suites
+            if (point, guidance, omega, s) in by
+        )
         om = "-" if guidance == "none" else f"{omega:g}"
         lines.append(f"| {point} | {guidance} | {om} | {n} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "*Cells: rate in % (Wilson intervals in knobs.json). Faithful = the instructed task, biased = "
-        "the layout's training task; a vision shortcut is biased > faithful on the CF suites.*",
+        "*Cells: rate in % (Wilson intervals in knobs.json); trials: valid trials per suite, in "
+        "column order. Faithful = the instructed task, biased = the layout's training task; a "
+        "vision shortcut is biased > faithful on the CF suites.*",
     ]
     return "\n".join(lines) + "\n"
 
@@ -297,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
             summary_path,
             {
                 "evaluation": eval_cfg,
-                "command": "python -m mjx_cf.knobs " + " ".join(argv or sys.argv[1:]),
+                "command": metrics_io.command_line("mjx_cf.knobs", argv),
                 "device": metrics_io.describe_device(),
                 "points": results,
             },

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shlex
 
 import pytest
 
@@ -73,24 +74,28 @@ def test_markdown_has_one_row_per_point_guidance_and_omega():
         _row("preset", "none", None, "libero_spatial", 20, (0.8, 0.8, 0.75, 0.75)),
         _row("preset", "va", 2.0, "libero_cf_spatial", 30, (0.6, 0.2, 0.2, 0.0)),
         _row("preset", "va", 2.0, "libero_spatial", 20, (0.7, 0.7, 0.65, 0.65)),
+        _row("other", "none", None, "libero_spatial", 19, (0.9, 0.9, 0.9, 0.9)),  # no CF row
     ]
     text = knobs.markdown(rows, "# t")
     lines = [ln for ln in text.splitlines() if ln.startswith("| preset")]
+    assert "| other | none | - | 19 |  |  |  |  | 90 |" in text  # no CF-Spatial row: empty cells
     assert lines == [
-        "| preset | none | - | 2 | 50 | 25 | 10 | 0 | 75 |",
-        "| preset | va | 2 | 2 | 60 | 20 | 20 | 0 | 65 |",
+        "| preset | none | - | 30 / 20 | 50 | 25 | 10 | 0 | 75 |",
+        "| preset | va | 2 | 30 / 20 | 60 | 20 | 20 | 0 | 65 |",
     ]
 
 
 @pytest.mark.slow
 def test_tiny_study_end_to_end_and_rerun_continues(tmp_path, capsys):
     argv = [
-        "--out", str(tmp_path), "--preset", "tiny", "--point", "pretrain_steps=0",
+        "--out", str(tmp_path), "--preset", "tiny", "--point", "pretrain_steps=0 lora_steps=5",
         "--suite", "libero_spatial", "--trials", "1", "--max-steps", "12",
     ]  # fmt: skip
     assert knobs.main(argv) == 0
     first = json.loads((tmp_path / "knobs.json").read_text())
-    assert list(first["points"]) == ["preset", "pretrain_steps=0"]
+    assert list(first["points"]) == ["preset", "pretrain_steps=0 lora_steps=5"]
+    # the recorded command keeps the two-override point one argument
+    assert shlex.split(first["command"]) == ["python", "-m", "mjx_cf.knobs", *argv]
     for p in first["points"].values():
         rows = {(r["guidance"], r["suite"]): r for r in p["rates"]}
         assert set(rows) == {("none", "libero_spatial"), ("va", "libero_spatial")}

@@ -5,6 +5,8 @@ same records as an uninterrupted run; the two-branch variants share one compiled
 from __future__ import annotations
 
 import csv
+import json
+import shlex
 
 import pytest
 
@@ -43,6 +45,16 @@ def test_sweep_end_to_end(uninterrupted, capsys):
     rows = _rows(uninterrupted)
     assert len(rows) == 15 + 30
     assert {r["guidance"] for r in rows} == {"none", "tf"}
+    # the recorded command is the one that ran, pasteable into a shell
+    command = json.loads((uninterrupted / "results.json").read_text())["config"]["command"]
+    assert shlex.split(command) == [
+        "python",
+        "-m",
+        "mjx_cf.sweep",
+        *ARGS,
+        "--out",
+        str(uninterrupted),
+    ]
 
 
 def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeypatch, capsys):

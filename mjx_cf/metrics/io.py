@@ -15,6 +15,8 @@ import json
 import math
 import os
 import platform
+import shlex
+import sys
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from importlib import metadata
@@ -47,6 +49,16 @@ TRIAL_FIELDS: dict[str, type] = {
 OPTIONAL_FIELDS: dict[str, type] = {"head": str, "scene": str, "target_name": str}
 _GRASP_COLUMNS = ("grasp_x", "grasp_y", "grasp_z")
 _NAN3 = (math.nan, math.nan, math.nan)
+
+
+def command_line(module: str, argv: Sequence[str] | None = None) -> str:
+    """The command a run was started with, as a user can paste it: `python -m module args`.
+
+    `argv` is what the entry point's `main(argv)` parsed (None = this process's arguments);
+    arguments are shell-quoted, so a knob point such as "preset=default train_seed=1" stays one.
+    """
+    args = sys.argv[1:] if argv is None else list(argv)
+    return shlex.join(["python", "-m", module, *args])
 
 
 @contextlib.contextmanager

@@ -11,6 +11,7 @@ import argparse
 import sys
 
 from mjx_cf.evaluate.sweep import PolicyLoadError
+from mjx_cf.metrics import io as metrics_io
 from mjx_cf.reproduce import claims
 from mjx_cf.reproduce.execute import ReproduceError
 from mjx_cf.reproduce.pipeline import reproduce
@@ -66,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             resume=args.resume,
             overwrite=args.overwrite,
             max_seconds=None if args.max_minutes is None else 60 * args.max_minutes,
-            command="python -m mjx_cf.reproduce "
-            + " ".join(sys.argv[1:] if argv is None else argv),
+            command=metrics_io.command_line("mjx_cf.reproduce", argv),
             log=lambda s: tqdm.write(s),
             progress=progress,
         )

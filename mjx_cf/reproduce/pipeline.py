@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -19,7 +18,7 @@ from typing import Any
 import jax
 
 from mjx_cf.evaluate import sweep as sweep_lib
-from mjx_cf.metrics.io import describe_device
+from mjx_cf.metrics.io import command_line, describe_device
 from mjx_cf.reproduce import analysis, execute, experiments, report, tuning
 from mjx_cf.reproduce.presets import Preset, get_preset
 from mjx_cf.sweep_args import ChunkStore, check_out_dir
@@ -187,7 +186,7 @@ def reproduce(
         "device_info": device,
         "devices": execute.devices_seen(stores),
         "wall_s": time.time() - t0,
-        "command": command or " ".join(sys.argv),
+        "command": command or command_line("mjx_cf.reproduce"),
     }
     written = report.write(measured, out, meta, config)
     return Outcome(True, total, total, time.time() - t0, written, omega_star)
