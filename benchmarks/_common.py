@@ -11,7 +11,6 @@ import dataclasses
 import json
 import os
 import platform
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -23,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_cf.metrics.io import describe_device, host_cpu, versions
+from mjx_cf.metrics.io import command_line, describe_device, host_cpu, versions
 
 TRACE_EVENT = "/jax/core/compile/jaxpr_trace_duration"
 LOWER_EVENT = "/jax/core/compile/jaxpr_to_mlir_module_duration"
@@ -65,12 +64,6 @@ def machine() -> dict[str, Any]:
     }
 
 
-def command(module: str, argv: Sequence[str] | None) -> str:
-    """The exact command line of this run."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    return " ".join(["python -m", module, *args])
-
-
 class Report:
     """A benchmark's JSON document, rewritten after every measurement (a timeout keeps the rest)."""
 
@@ -78,7 +71,7 @@ class Report:
         self.path = Path(path) if path else None
         self.doc: dict[str, Any] = {
             "benchmark": name,
-            "command": command(module, argv),
+            "command": command_line(module, argv),
             **machine(),
             "config": config,
             "complete": False,

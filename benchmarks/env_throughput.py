@@ -16,7 +16,6 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 
 import jax
@@ -27,7 +26,7 @@ from mujoco import rollout as mj_rollout
 
 from mjx_cf.env.env import Env
 from mjx_cf.grounding.parity import host_model
-from mjx_cf.metrics.io import host_cpu
+from mjx_cf.metrics.io import command_line, host_cpu
 from mjx_cf.scenes import compile as C
 from mjx_cf.scenes.registry import get_suite
 
@@ -124,9 +123,7 @@ def main(argv=None) -> int:
     dev = jax.devices()[0]
     out = {
         "benchmark": "env_throughput",
-        "command": " ".join(
-            ["python -m benchmarks.env_throughput", *(argv if argv is not None else sys.argv[1:])]
-        ),
+        "command": command_line("benchmarks.env_throughput", argv),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "device": f"{dev.platform}:{dev.device_kind}",
         "host": host_cpu(),
