@@ -6,7 +6,7 @@ The recipe (the paper's, at toy scale), each stage a library call:
    (LIBERO layouts with their in-domain tasks only, `lout_demos` per counterfactual task);
 2. per head (l1, flow): ``pre`` = VLA pretrained on the randomized corpus (a
    ``pretrain_language_dropout`` share of its instructions nulled); then from ``pre``
-   ``vla`` (finetuned VLA, language on), ``va`` (R5: same finetune, language dropped),
+   ``vla`` (finetuned VLA, language on but for a ``finetune_language_dropout`` share), ``va`` (R5: same finetune, language dropped),
    ``vla_dropout`` (R2: finetune with random language dropout), and from ``vla``
    ``va_lora`` (R4: LoRA adapters on the VLA with language dropped, merged);
 3. export each (EMA weights + config only) to ``<work>/export/<name>_<head>`` and, with
@@ -53,6 +53,14 @@ class BundleConfig:
     # VLA pretraining mixes in episodes without a usable instruction (many Open-X datasets have
     # empty or generic ones), which makes the null instruction an in-distribution input
     pretrain_language_dropout: float = 0.0
+    # share of the VLA's finetuning instructions replaced by the null instruction (0 = none): the
+    # finetuning data then also shows the layout without a usable instruction, so the scene alone
+    # is trained to predict the action (a V-only pathway, as in Tab. I's V-only rows). The VA
+    # prior (R5) is unaffected
+    finetune_language_dropout: float = 0.0
+    # the null-instruction share of R2's finetuning (the language-dropout VLA that guidance uses as
+    # both branches)
+    r2_language_dropout: float = 0.15
     # seed of every training stage (initialisation, batch order, loss noise); the demos keep
     # `data.seed`. 0 = the bundled runs; others are replicate runs of one recipe on the same demos
     train_seed: int = 0
@@ -66,6 +74,16 @@ class BundleConfig:
             raise ConfigError(
                 "pretrain_language_dropout is the share of null instructions in pretraining and "
                 f"must be in [0, 1), got {self.pretrain_language_dropout}"
+            )
+        if not 0.0 <= self.finetune_language_dropout < 1.0:
+            raise ConfigError(
+                "finetune_language_dropout is the share of null instructions in the VLA's "
+                f"finetuning and must be in [0, 1), got {self.finetune_language_dropout}"
+            )
+        if not 0.0 < self.r2_language_dropout < 1.0:
+            raise ConfigError(
+                "r2_language_dropout is the share of null instructions in R2's finetuning and "
+                f"must be in (0, 1), got {self.r2_language_dropout}"
             )
 
 
@@ -137,12 +155,19 @@ PRESETS = {
 }
 
 # What is bundled: the cpu_all data and stages with the `default` model (d_model 64, 2 layers,
-# batch 256) instead of the tiny one. Chosen on validation seed 101 (docs/USAGE.md): at the tiny
-# model size the shortcut was of the order of the run-to-run spread; at this size the VLA solves
-# the in-domain tasks (100%), and in one of two training runs (train_seed 0, the bundled one) it
-# follows the layout's training task under a counterfactual instruction more often than the
-# instruction; the other run does not. ~70 min of training for both heads on 2 shared cores.
-PRESETS["cpu_all_default"] = dataclasses.replace(PRESETS["cpu_all"], preset="default")
+# batch 256) instead of the tiny one, and 15% null instructions in the VLA's finetuning. Chosen on
+# validation seed 101 (docs/USAGE.md, the knob studies): at the tiny model size the shortcut was of
+# the order of the run-to-run spread; at this size the VLA solves the in-domain tasks (100%), but
+# without null instructions in finetuning only one of three training runs followed the layout's
+# training task under a counterfactual instruction more often than the instruction; with them
+# (`finetune_language_dropout=0.15`: the finetuning data also shows each layout with no usable
+# instruction, so the scene alone is trained to predict the action) every run checked does. R2
+# then takes a larger null share (0.3) so that it stays a variant of its own. ~70 min of training
+# for both heads on 2 shared cores. The recipe bundled until 2026-12-18 is
+# `--set finetune_language_dropout=0 r2_language_dropout=0.15`.
+PRESETS["cpu_all_default"] = dataclasses.replace(
+    PRESETS["cpu_all"], preset="default", finetune_language_dropout=0.15, r2_language_dropout=0.3
+)
 
 
 def _train(
@@ -180,15 +205,29 @@ def _train_pre(work: Path, name: str, data_dir: Path, cfg: BundleConfig, head: s
     return _train(work, name, data_dir, cfg, variant, cfg.pretrain_steps, None, head, extra)
 
 
+def _train_vla(
+    work: Path, name: str, data_dir: Path, cfg: BundleConfig, init: Path | None, head: str
+) -> Path:
+    """The VLA's finetuning stage (with `finetune_language_dropout` of its instructions nulled)."""
+    p = cfg.finetune_language_dropout
+    variant, extra = ("vla_dropout", (f"train.language_dropout={p}",)) if p > 0 else ("vla", ())
+    return _train(work, name, data_dir, cfg, variant, cfg.finetune_steps, init, head, extra)
+
+
 WORK_CONFIG = "bundle_config.json"
 
 
+# fields added after recipes were first recorded, left out of the record at these values so that
+# older work dirs and knob-study run dirs still match their own runs
+_LATER_FIELDS = {"train_seed": 0, "finetune_language_dropout": 0.0, "r2_language_dropout": 0.15}
+
+
 def recipe(cfg: BundleConfig) -> dict:
-    """``cfg`` as a dict, without ``train_seed`` where it is 0: recipes recorded before that
-    field existed (work dirs, knob-study run dirs) still match their own runs."""
+    """``cfg`` as a dict, without the later fields (`_LATER_FIELDS`) at their defaults."""
     d = dataclasses.asdict(cfg)
-    if d["train_seed"] == 0:
-        del d["train_seed"]
+    for k, default in _LATER_FIELDS.items():
+        if d[k] == default:
+            del d[k]
     return d
 
 
@@ -299,9 +338,7 @@ def run(
     exported = {}
     for head in cfg.heads:
         pre = _train_pre(work, f"pre_{head}", data_dirs["pretrain"], cfg, head)
-        vla = _train(
-            work, f"vla_{head}", data_dirs["finetune"], cfg, "vla", cfg.finetune_steps, pre, head
-        )
+        vla = _train_vla(work, f"vla_{head}", data_dirs["finetune"], cfg, pre, head)
         va = _train(
             work, f"va_{head}", data_dirs["finetune"], cfg, "va", cfg.finetune_steps, pre, head
         )
@@ -314,6 +351,7 @@ def run(
             cfg.finetune_steps,
             pre,
             head,
+            (f"train.language_dropout={cfg.r2_language_dropout}",),
         )
         r4 = _train(
             work,

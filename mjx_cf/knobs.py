@@ -123,12 +123,18 @@ def train_point(out: Path, point: Point, log=print) -> dict[str, Path]:
         key = (pretrain.name, cfg.preset, cfg.pretrain_steps, cfg.pretrain_language_dropout)
         tag = _hash(key + ((cfg.train_seed,) if cfg.train_seed else ()))
         pre = bundle._train_pre(out, f"pre-{tag}", pretrain, cfg, HEAD)
+    # the VA never reads an instruction: points that differ only in the VLA's finetuning null
+    # share train one VA
+    va_slug = _hash(bundle.recipe(dataclasses.replace(cfg, finetune_language_dropout=0.0)))
+    runs = {
+        "vla": bundle._train_vla(out, f"vla-{point.slug}", finetune, cfg, pre, HEAD),
+        "va": bundle._train(
+            out, f"va-{va_slug}", finetune, cfg, "va", cfg.finetune_steps, pre, HEAD
+        ),
+    }
     paths = {}
-    for variant in ("vla", "va"):
-        run = bundle._train(
-            out, f"{variant}-{point.slug}", finetune, cfg, variant, cfg.finetune_steps, pre, HEAD
-        )
-        dst = out / "export" / f"{variant}-{point.slug}"
+    for variant, run in runs.items():
+        dst = out / "export" / run.name
         if not dst.exists():
             ckpt.export_policy(run, dst)
         paths[variant] = dst

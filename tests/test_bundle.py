@@ -54,3 +54,66 @@ def test_train_seed_makes_a_replicate_run_and_is_recorded_only_when_set(tmp_path
     bundle._train(tmp_path, "vla", tmp_path, rep, "vla", 5, None, "l1")
     bundle._train_pre(tmp_path, "pre", tmp_path, rep, "l1")
     assert all("train.seed=3" in ov for ov in seen) and len(seen) == 2
+
+
+def test_finetune_language_dropout_trains_the_vla_with_null_instructions(tmp_path, monkeypatch):
+    assert "finetune_language_dropout" not in bundle.config_record(TINY)  # older work dirs match
+    drop = dataclasses.replace(TINY, finetune_language_dropout=0.2)
+    assert bundle.config_record(drop)["finetune_language_dropout"] == 0.2
+    with pytest.raises(ConfigError, match="finetune_language_dropout .* must be in"):
+        dataclasses.replace(TINY, finetune_language_dropout=1.0)
+
+    seen = []
+    monkeypatch.setattr(
+        bundle.training,
+        "make_run_config",
+        lambda preset, variant, ov, init: seen.append((variant, [o for o in ov if "dropout" in o])),
+    )
+    monkeypatch.setattr(
+        bundle.training, "train", lambda rc, data, out, **k: out.mkdir(parents=True)
+    )
+    bundle._train_vla(tmp_path, "plain", tmp_path, TINY, None, "l1")
+    bundle._train_vla(tmp_path, "drop", tmp_path, drop, None, "l1")
+    bundle._train_pre(tmp_path, "pre", tmp_path, drop, "l1")  # pretraining keeps its own share
+    assert seen == [
+        ("vla", []),
+        ("vla_dropout", ["train.language_dropout=0.2"]),
+        ("vla", []),
+    ]
+
+
+def test_every_stage_gets_its_null_share(tmp_path, monkeypatch):
+    cfg = dataclasses.replace(
+        TINY, heads=("l1",), finetune_language_dropout=0.1, r2_language_dropout=0.4
+    )
+    assert bundle.config_record(cfg)["r2_language_dropout"] == 0.4
+    assert "r2_language_dropout" not in bundle.config_record(TINY)  # 0.15: older work dirs match
+    with pytest.raises(ConfigError, match="r2_language_dropout .* must be in"):
+        dataclasses.replace(TINY, r2_language_dropout=0.0)
+
+    def corpus(data, which, out, **k):
+        out.mkdir(parents=True)
+        return None, {"num_samples": 1, "episodes_kept": 1, "episodes_run": 1}
+
+    seen = {}
+    monkeypatch.setattr(bundle.demos, "build_corpus", corpus)
+    monkeypatch.setattr(
+        bundle.training,
+        "make_run_config",
+        lambda preset, variant, ov, init: (variant, [o for o in ov if "dropout" in o]),
+    )
+
+    def train(rc, data, out, **k):
+        seen[out.name] = rc
+        out.mkdir(parents=True)
+
+    monkeypatch.setattr(bundle.training, "train", train)
+    monkeypatch.setattr(bundle.ckpt, "export_policy", lambda src, dst: dst.mkdir(parents=True))
+    bundle.run(cfg, tmp_path)
+    assert seen == {
+        "pre_l1": ("vla", []),
+        "vla_l1": ("vla_dropout", ["train.language_dropout=0.1"]),
+        "va_l1": ("va", []),
+        "vla_dropout_l1": ("vla_dropout", ["train.language_dropout=0.4"]),
+        "va_lora_l1": ("va_lora", []),
+    }

@@ -40,6 +40,23 @@ def test_run_dirs_follow_the_resolved_config_not_the_override_text(monkeypatch):
     assert after[1].cfg.pretrain_language_dropout == 0.1
 
 
+def test_points_that_differ_only_in_the_vla_finetune_null_share_share_one_va(tmp_path, monkeypatch):
+    pts = knobs.make_points("tiny", ["finetune_language_dropout=0.3"], [])
+    trained = []
+
+    def fake_train(out, name, data_dir, cfg, variant, *a, **k):
+        trained.append(name)
+        (out / "runs" / name).mkdir(parents=True, exist_ok=True)
+        return out / "runs" / name
+
+    monkeypatch.setattr(knobs, "_corpus", lambda out, data, which, log: tmp_path / which)
+    monkeypatch.setattr(knobs.bundle, "_train", fake_train)
+    monkeypatch.setattr(knobs.ckpt, "export_policy", lambda src, dst: dst.mkdir(parents=True))
+    paths = [knobs.train_point(tmp_path, p, log=lambda m: None) for p in pts]
+    assert paths[0]["va"] == paths[1]["va"] and paths[0]["vla"] != paths[1]["vla"]
+    assert paths[0]["va"].name == f"va-{pts[0].slug}"  # the preset's VA keeps its old run dir
+
+
 def test_duplicate_points_run_once():
     pts = knobs.make_points("tiny", ["data.lin_demos=3", "data.lin_demos=3"], ["data.lin_demos=3"])
     assert [p.label for p in pts] == ["preset", "data.lin_demos=3"]
@@ -54,6 +71,7 @@ def test_duplicate_points_run_once():
         (["pretrain_steps=-1"], [], "pretrain_steps >= 0"),
         (["pretrain_language_dropout=1"], [], "pretrain_language_dropout"),
         (["train_seed=-1"], [], "train_seed"),
+        (["finetune_language_dropout=-0.1"], [], "finetune_language_dropout"),
     ],
 )
 def test_bad_points_are_named(point, grid, match):
