@@ -6,7 +6,8 @@ The recipe (the paper's, at toy scale), each stage a library call:
    (LIBERO layouts with their in-domain tasks only, `lout_demos` per counterfactual task);
 2. per head (l1, flow): ``pre`` = VLA pretrained on the randomized corpus (a
    ``pretrain_language_dropout`` share of its instructions nulled); then from ``pre``
-   ``vla`` (finetuned VLA, language on but for a ``finetune_language_dropout`` share), ``va`` (R5: same finetune, language dropped),
+   ``vla`` (finetuned VLA, language on but for a ``finetune_language_dropout`` share),
+   ``va`` (R5: same finetune, language dropped),
    ``vla_dropout`` (R2: finetune with random language dropout), and from ``vla``
    ``va_lora`` (R4: LoRA adapters on the VLA with language dropped, merged);
 3. export each (EMA weights + config only) to ``<work>/export/<name>_<head>`` and, with
@@ -161,7 +162,9 @@ PRESETS = {
 # without null instructions in finetuning only one of three training runs followed the layout's
 # training task under a counterfactual instruction more often than the instruction; with them
 # (`finetune_language_dropout=0.15`: the finetuning data also shows each layout with no usable
-# instruction, so the scene alone is trained to predict the action) every run checked does. R2
+# instruction, so the scene alone is trained to predict the action) two of three do, and every
+# pair (same seed and base) moves towards the training task; the third still follows the
+# instruction. R2
 # then takes a larger null share (0.3) so that it stays a variant of its own. ~70 min of training
 # for both heads on 2 shared cores. The recipe bundled until 2026-12-18 is
 # `--set finetune_language_dropout=0 r2_language_dropout=0.15`.
@@ -197,11 +200,18 @@ def _train(
     return out
 
 
+def _vla_variant(null_share: float) -> tuple[str, tuple[str, ...]]:
+    """The training variant and overrides of a VLA stage with `null_share` of its instructions
+    replaced by the null instruction (0: the plain VLA)."""
+    if null_share > 0:
+        return "vla_dropout", (f"train.language_dropout={null_share}",)
+    return "vla", ()
+
+
 def _train_pre(work: Path, name: str, data_dir: Path, cfg: BundleConfig, head: str) -> Path:
     """The pretraining stage: the VLA on the randomized corpus (with `pretrain_language_dropout`
     of its instructions replaced by the null instruction)."""
-    p = cfg.pretrain_language_dropout
-    variant, extra = ("vla_dropout", (f"train.language_dropout={p}",)) if p > 0 else ("vla", ())
+    variant, extra = _vla_variant(cfg.pretrain_language_dropout)
     return _train(work, name, data_dir, cfg, variant, cfg.pretrain_steps, None, head, extra)
 
 
@@ -209,8 +219,7 @@ def _train_vla(
     work: Path, name: str, data_dir: Path, cfg: BundleConfig, init: Path | None, head: str
 ) -> Path:
     """The VLA's finetuning stage (with `finetune_language_dropout` of its instructions nulled)."""
-    p = cfg.finetune_language_dropout
-    variant, extra = ("vla_dropout", (f"train.language_dropout={p}",)) if p > 0 else ("vla", ())
+    variant, extra = _vla_variant(cfg.finetune_language_dropout)
     return _train(work, name, data_dir, cfg, variant, cfg.finetune_steps, init, head, extra)
 
 
