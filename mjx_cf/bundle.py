@@ -93,8 +93,13 @@ class BundleConfig:
 _HELD_OUT_PRETRAIN = ("libero_object/0", "libero_goal/0", "libero_10/0")
 
 PRESETS = {
-    # the GPU recipe: the paper's 50 demos per in-domain task, the default model
-    "default": BundleConfig(data=demos.DataConfig(pretrain_layouts=_HELD_OUT_PRETRAIN)),
+    # the GPU recipe: the paper's 50 demos per in-domain task, the default model, the bundled
+    # recipe's null shares (15% of the VLA's finetuning instructions, 30% of R2's; see below)
+    "default": BundleConfig(
+        data=demos.DataConfig(pretrain_layouts=_HELD_OUT_PRETRAIN),
+        finetune_language_dropout=0.15,
+        r2_language_dropout=0.3,
+    ),
     # CPU-sized, LIBERO-Spatial scenes only (CF-Spatial, CF-Focused): ~16 min on 2 cores
     "cpu": BundleConfig(
         preset="tiny",
@@ -118,8 +123,8 @@ PRESETS = {
     # headline suite's (the paper's OXE-vs-LIBERO split: the randomized pretraining layouts reuse
     # the LIBERO-Object, -Goal and -10 bases' fixtures, never LIBERO-Spatial's, so CF-Spatial /
     # CF-Focused run on a scene family that only the in-domain finetuning has shown), and a short
-    # finetune (1500 steps; at 4000 and 12000 steps this all-suite policy follows the instruction
-    # more often than the layout's training task).
+    # finetune (1500 steps; at 4000 and 12000 steps this tiny all-suite policy, without null
+    # instructions, follows the instruction more often than the layout's training task).
     "cpu_all": BundleConfig(
         preset="tiny",
         pretrain_steps=3000,
@@ -164,7 +169,9 @@ PRESETS = {
 # (`finetune_language_dropout=0.15`: the finetuning data also shows each layout with no usable
 # instruction, so the scene alone is trained to predict the action) two of three do, and every
 # pair (same seed and base) moves towards the training task; the third still follows the
-# instruction. R2
+# instruction, as does a retrain on an Intel CPU (its rollouts round differently: other demos).
+# With 4000 finetuning steps both runs tried there show the shortcut in grounding and success
+# (docs/USAGE.md): the candidate for the next bundle. R2
 # then takes a larger null share (0.3) so that it stays a variant of its own. ~70 min of training
 # for both heads on 2 shared cores. The recipe bundled until 2026-12-18 is
 # `--set finetune_language_dropout=0 r2_language_dropout=0.15`.

@@ -6,7 +6,8 @@ Each point is the bundle preset (``--preset``, default ``cpu``: LIBERO-Spatial s
 VA (R5) are trained (l1 head) — demos cached per group and shared by every point, the pretrained
 base shared by the points with the same pretraining corpus, steps and null share,
 ``pretrain_steps=0`` = no pretraining — and then evaluated on the same trials (same seeds, same
-initial states) without guidance and with CAG-VA at each ``--omega``. Policies are traced
+initial states) without guidance and with CAG-VA at each ``--omega`` (``--guidance none``: without
+guidance only, and no VA is trained). Policies are traced
 parameters, so one compiled program per (bucket, guidance program) serves every point.
 
 Writes ``OUT/knobs.json`` (every rate with its Wilson interval, per point) and ``OUT/knobs.md``;
@@ -38,6 +39,7 @@ from mjx_cf.scenes.registry import ALIASES, get_suite, list_suites
 
 HEAD = "l1"
 DEFAULT_SUITES = ("libero_cf_spatial", "libero_cf_spatial_focused", "libero_spatial")
+GUIDANCE = ("none", "va")  # what a point is evaluated with (``--guidance``)
 METRICS = ("faithful_grounding", "biased_grounding", "faithful_success", "biased_success")
 
 
@@ -113,8 +115,8 @@ def _corpus(out: Path, data: demos.DataConfig, which: str, log) -> Path:
     return d
 
 
-def train_point(out: Path, point: Point, log=print) -> dict[str, Path]:
-    """Trains (or finds) the point's VLA and VA; returns their exported checkpoints."""
+def train_point(out: Path, point: Point, log=print, va: bool = True) -> dict[str, Path]:
+    """Trains (or finds) the point's VLA and (with `va`) VA; returns their exported checkpoints."""
     cfg = point.cfg
     finetune = _corpus(out, cfg.data, "finetune", log)
     pre = None
@@ -126,12 +128,11 @@ def train_point(out: Path, point: Point, log=print) -> dict[str, Path]:
     # the VA never reads an instruction: points that differ only in the VLA's finetuning null
     # share train one VA
     va_slug = _hash(bundle.recipe(dataclasses.replace(cfg, finetune_language_dropout=0.0)))
-    runs = {
-        "vla": bundle._train_vla(out, f"vla-{point.slug}", finetune, cfg, pre, HEAD),
-        "va": bundle._train(
+    runs = {"vla": bundle._train_vla(out, f"vla-{point.slug}", finetune, cfg, pre, HEAD)}
+    if va:
+        runs["va"] = bundle._train(
             out, f"va-{va_slug}", finetune, cfg, "va", cfg.finetune_steps, pre, HEAD
-        ),
-    }
+        )
     paths = {}
     for variant, run in runs.items():
         dst = out / "export" / run.name
@@ -153,11 +154,13 @@ class Study:
         seed: int,
         rollout_cfg: Callable[[int], RolloutConfig],
         paths: dict[str, Path],
+        guidance: Sequence[str] = GUIDANCE,
     ):
         total = sum(len(get_suite(s)) for s in suites) * trials * max(1, len(omegas))
+        va = str(paths["va"]) if "va" in paths else None
         self.units = sweep_lib.plan(
-            suites, (HEAD,), ("none", "va"), omegas, trials, total, str(paths["vla"]), str(paths["va"])
-        )  # fmt: skip
+            suites, (HEAD,), tuple(guidance), omegas, trials, total, str(paths["vla"]), va
+        )
         self.chunk_size = total  # one chunk per unit
         self.seed = seed
         self.rollout_cfg = rollout_cfg
@@ -168,9 +171,8 @@ class Study:
         """Per-trial records of one point's policies, and the seconds the trials took."""
         units = []
         for u in self.units:
-            cond, uncond = sweep_lib.policies_for(
-                HEAD, u.guidance, str(paths["vla"]), str(paths["va"])
-            )
+            va = str(paths["va"]) if "va" in paths else None
+            cond, uncond = sweep_lib.policies_for(HEAD, u.guidance, str(paths["vla"]), va)
             units.append(dataclasses.replace(u, cond=cond, uncond=uncond))
         recs: list[dict] = []
         stats = sweep_lib.run(
@@ -252,6 +254,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--suite", nargs="+", default=list(DEFAULT_SUITES), help="evaluation suites")
     p.add_argument("--trials", type=int, default=4, help="trials per task (default 4)")
     p.add_argument("--omega", default="2", help="CAG-VA guidance scales, comma list (default 2)")
+    p.add_argument(
+        "--guidance",
+        nargs="+",
+        default=list(GUIDANCE),
+        choices=GUIDANCE,
+        help="what each point is evaluated with (default: none va); 'none' alone trains no VA",
+    )
     p.add_argument("--seed", type=int, default=7, help="evaluation seed (default 7)")
     p.add_argument("--max-steps", type=int, default=None, help="cap on every task's horizon")
     return p
@@ -280,6 +289,9 @@ def main(argv: list[str] | None = None) -> int:
         "suites": args.suite, "trials": args.trials, "omega": omegas, "seed": args.seed,
         "max_steps": args.max_steps, "preset": args.preset,
     }  # fmt: skip
+    guidance = [g for g in GUIDANCE if g in args.guidance]
+    if guidance != list(GUIDANCE):  # recorded only when not the default (older studies match)
+        eval_cfg["guidance"] = guidance
     done = previous.get("points", {}) if previous.get("evaluation") == eval_cfg else {}
 
     def rcfg(max_steps: int) -> RolloutConfig:
@@ -289,10 +301,10 @@ def main(argv: list[str] | None = None) -> int:
     study = None
     results = dict(done)
     for point in points:
-        paths = train_point(out, point)
+        paths = train_point(out, point, va="va" in guidance)
         if results.get(point.label, {}).get("bundle_config") == point.record:
             continue
-        study = study or Study(args.suite, args.trials, omegas, args.seed, rcfg, paths)
+        study = study or Study(args.suite, args.trials, omegas, args.seed, rcfg, paths, guidance)
         recs, seconds = study.run(paths)
         results[point.label] = {
             "overrides": list(point.overrides),

@@ -40,11 +40,12 @@ def test_run_dirs_follow_the_resolved_config_not_the_override_text(monkeypatch):
     assert after[1].cfg.pretrain_language_dropout == 0.1
 
 
-def test_points_that_differ_only_in_the_vla_finetune_null_share_share_one_va(tmp_path, monkeypatch):
-    pts = knobs.make_points("tiny", ["finetune_language_dropout=0.3"], [])
+@pytest.fixture
+def stub_training(tmp_path, monkeypatch):
+    """Stubs the corpora, training and export; yields the run names trained, in order."""
     trained = []
 
-    def fake_train(out, name, data_dir, cfg, variant, *a, **k):
+    def fake_train(out, name, *a, **k):
         trained.append(name)
         (out / "runs" / name).mkdir(parents=True, exist_ok=True)
         return out / "runs" / name
@@ -52,9 +53,27 @@ def test_points_that_differ_only_in_the_vla_finetune_null_share_share_one_va(tmp
     monkeypatch.setattr(knobs, "_corpus", lambda out, data, which, log: tmp_path / which)
     monkeypatch.setattr(knobs.bundle, "_train", fake_train)
     monkeypatch.setattr(knobs.ckpt, "export_policy", lambda src, dst: dst.mkdir(parents=True))
+    return trained
+
+
+def test_points_that_differ_only_in_the_vla_finetune_null_share_share_one_va(
+    tmp_path, stub_training
+):
+    pts = knobs.make_points("tiny", ["finetune_language_dropout=0.3"], [])
     paths = [knobs.train_point(tmp_path, p, log=lambda m: None) for p in pts]
     assert paths[0]["va"] == paths[1]["va"] and paths[0]["vla"] != paths[1]["vla"]
     assert paths[0]["va"].name == f"va-{pts[0].slug}"  # the preset's VA keeps its old run dir
+
+
+def test_a_study_without_guidance_trains_no_va(tmp_path, stub_training):
+    (point,) = knobs.make_points("tiny", [], [])
+    paths = knobs.train_point(tmp_path, point, log=lambda m: None, va=False)
+    assert set(paths) == {"vla"} and not any(n.startswith("va-") for n in stub_training)
+    assert any(n.startswith("vla-") for n in stub_training)
+    parse = knobs.build_parser().parse_args
+    assert parse(["--out", "x", "--guidance", "none"]).guidance == ["none"]
+    with pytest.raises(SystemExit):  # not a guidance the study evaluates
+        parse(["--out", "x", "--guidance", "tf"])
 
 
 def test_duplicate_points_run_once():

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU recipe end to end in resumable device calls (each <= 10 min, machine kept warm):
-#   bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]
+#   [SET='heads=l1 ...'] bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]   (SET: bundle --set overrides)
 # 1. trains the `default` bundle preset (python -m mjx_cf.bundle; demo groups and finished runs
 #    are cached in runs/gpu_bundle, so a call that runs out of time resumes in the next one),
 # 2. once it is exported, evaluates those checkpoints (L1 head, evaluation seed 7) on CF-Spatial
@@ -15,7 +15,7 @@ export PYTHONUNBUFFERED=1
 WORK=$PWD/runs/gpu_bundle; RUN=$PWD/runs/gpu_eval
 mkdir -p "$OUT" "$WORK"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
-{ time timeout $(( $(left) - 30 )) python -m mjx_cf.bundle --work "$WORK" --preset default --jobs 4 --export ; } 2>&1 \
+{ time timeout $(( $(left) - 30 )) python -m mjx_cf.bundle --work "$WORK" --preset default --jobs 4 --export ${SET:+--set $SET} ; } 2>&1 \
   | grep -v -i "warp\|it/s\]\|ep/s\]" | tee -a "$OUT/bundle.log"
 rc=${PIPESTATUS[0]}
 tar -C "$WORK" -czf "$OUT/manifests.tgz" $(cd "$WORK" && ls data/*/manifest.json runs/*/DONE 2>/dev/null)
