@@ -143,6 +143,11 @@ def train_point(out: Path, point: Point, log=print, va: bool = True) -> dict[str
     return paths
 
 
+def _policy_paths(paths: dict[str, Path]) -> tuple[str, str | None]:
+    """(VLA, VA or None) checkpoint paths of a point, as the sweep takes them."""
+    return str(paths["vla"]), (str(paths["va"]) if "va" in paths else None)
+
+
 class Study:
     """The evaluation of a study: one plan of trials, compiled once, run with each point's policies."""
 
@@ -157,9 +162,8 @@ class Study:
         guidance: Sequence[str] = GUIDANCE,
     ):
         total = sum(len(get_suite(s)) for s in suites) * trials * max(1, len(omegas))
-        va = str(paths["va"]) if "va" in paths else None
         self.units = sweep_lib.plan(
-            suites, (HEAD,), tuple(guidance), omegas, trials, total, str(paths["vla"]), va
+            suites, (HEAD,), tuple(guidance), omegas, trials, total, *_policy_paths(paths)
         )
         self.chunk_size = total  # one chunk per unit
         self.seed = seed
@@ -171,8 +175,7 @@ class Study:
         """Per-trial records of one point's policies, and the seconds the trials took."""
         units = []
         for u in self.units:
-            va = str(paths["va"]) if "va" in paths else None
-            cond, uncond = sweep_lib.policies_for(HEAD, u.guidance, str(paths["vla"]), va)
+            cond, uncond = sweep_lib.policies_for(HEAD, u.guidance, *_policy_paths(paths))
             units.append(dataclasses.replace(u, cond=cond, uncond=uncond))
         recs: list[dict] = []
         stats = sweep_lib.run(
