@@ -170,8 +170,8 @@ PRESETS = {
 # instruction, so the scene alone is trained to predict the action) two of three do, and every
 # pair (same seed and base) moves towards the training task; the third still follows the
 # instruction, as does a retrain on an Intel CPU (its rollouts round differently: other demos).
-# With 4000 finetuning steps both runs tried there show the shortcut in grounding and success
-# (docs/USAGE.md): the candidate for the next bundle. R2
+# With 4000 finetuning steps two of three runs there show it in grounding and success and the
+# third ties (docs/USAGE.md): the candidate for the next bundle. R2
 # then takes a larger null share (0.3) so that it stays a variant of its own. ~70 min of training
 # for both heads on 2 shared cores. The recipe bundled until 2026-12-18 is
 # `--set finetune_language_dropout=0 r2_language_dropout=0.15`.
