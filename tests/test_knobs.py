@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shlex
+from pathlib import Path
 
 import pytest
 
@@ -74,6 +75,21 @@ def test_a_study_without_guidance_trains_no_va(tmp_path, stub_training):
     assert parse(["--out", "x", "--guidance", "none"]).guidance == ["none"]
     with pytest.raises(SystemExit):  # not a guidance the study evaluates
         parse(["--out", "x", "--guidance", "tf"])
+
+
+def test_a_study_without_guidance_plans_single_branch_units_only():
+    from mjx_cf.evaluate.rollout import RolloutConfig
+    from mjx_cf.evaluate.sweep import bundled_path
+
+    rcfg = lambda m: RolloutConfig(max_steps=m)  # noqa: E731
+    vla, va = Path(bundled_path("vla", "l1")), Path(bundled_path("va", "l1"))
+    alone = knobs.Study(["libero_spatial"], 1, [2.0], 7, rcfg, {"vla": vla}, ("none",))
+    assert [(u.guidance, u.uncond) for u in alone.units] == [("none", None)]
+    both = knobs.Study(["libero_spatial"], 1, [2.0], 7, rcfg, {"vla": vla, "va": va})
+    assert [(u.guidance, u.uncond is not None) for u in both.units] == [
+        ("none", False),
+        ("va", True),
+    ]
 
 
 def test_duplicate_points_run_once():
