@@ -124,3 +124,15 @@ def test_corpus_tags_follow_content_not_the_other_corpus_knobs():
     assert all(
         demos.corpus_tag(noisy, c) != demos.corpus_tag(base, c) for c in ("pretrain", "finetune")
     )
+
+
+def test_tasks_whose_expert_rarely_finishes_in_time_are_named():
+    cfg = demos.DataConfig(episode_steps=70, long_episode_steps=200)
+    tasks = tuple(get_suite("libero_goal")[:3])
+    group = demos.Group(C.bucket_key(tasks[0]), tasks, (None,) * 3, (10, 10, 2), steps=70)
+    lines = demos.starved_tasks(group, np.array([10, 2, 0]), cfg)
+    assert len(lines) == 1  # 10/10 is fine; 0/2 is too few demos to judge
+    assert repr(tasks[1].instruction) in lines[0] and "2/10" in lines[0]
+    assert "raise data.episode_steps" in lines[0]
+    long = dataclasses.replace(group, steps=200)
+    assert "raise data.long_episode_steps" in demos.starved_tasks(long, np.array([5, 4, 0]), cfg)[0]

@@ -5,6 +5,8 @@ Compiled functions are module-scoped and shared (each MJX compile costs 20-40 s 
 
 from __future__ import annotations
 
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -160,40 +162,37 @@ def test_contact_accessor_rejects_unknown_backend():
         contacts.raw_contacts(Fake())
 
 
+def _predicates_at(scene, task, spec, placed):
+    """`predicates.evaluate_each` with every object parked in a row except `placed` (instance ->
+    xyz; the plate stays at (0.1, 0.1) on the table), on C MuJoCo kinematics."""
+    m = host_model(scene, task)
+    slots = C.slot_assignment(scene, spec)
+    d = mujoco.MjData(m)
+    for k in range(scene.num_slots):
+        adr = scene.slot_qpos[k]
+        d.qpos[adr : adr + 7] = [0.3 * k - 0.6, 0.35, task.size[k, 2] / 2, 1, 0, 0, 0]
+    p = slots["plate_1"]
+    for name, xyz in {"plate_1": (0.1, 0.1, task.size[p, 2] / 2), **placed}.items():
+        adr = scene.slot_qpos[slots[name]]
+        d.qpos[adr : adr + 7] = [*xyz, 1, 0, 0, 0]
+    mujoco.mj_kinematics(m, d)
+    return predicates.evaluate_each(
+        jax.tree.map(jnp.asarray, task),
+        jnp.asarray(d.xpos),
+        jnp.asarray(d.xmat.reshape(-1, 3, 3)),
+        jnp.asarray(scene.slot_body),
+        jnp.zeros(len(scene.art_names)),
+    )
+
+
 def test_predicates_on_hand_built_states(scene, params):
     """On(cookies, plate) true when resting on it, false beside it or lifted high."""
-    host = jax.tree.map(np.asarray, params)
-    task = _one(host, 0)
-    m = host_model(scene, task)
-    slots = C.slot_assignment(scene, TASKS[0])
-    c, p = slots["cookies_1"], slots["plate_1"]
-    d = mujoco.MjData(m)
+    task = _one(jax.tree.map(np.asarray, params), 0)
+    c, p = (C.slot_assignment(scene, TASKS[0])[n] for n in ("cookies_1", "plate_1"))
 
     def holds(cookie_xyz):
-        for k in range(scene.num_slots):
-            adr = scene.slot_qpos[k]
-            d.qpos[adr : adr + 7] = [0.3 * k - 0.6, 0.35, task.size[k, 2] / 2, 1, 0, 0, 0]
-        d.qpos[scene.slot_qpos[p] : scene.slot_qpos[p] + 7] = [
-            0.1,
-            0.1,
-            task.size[p, 2] / 2,
-            1,
-            0,
-            0,
-            0,
-        ]
-        d.qpos[scene.slot_qpos[c] : scene.slot_qpos[c] + 7] = [*cookie_xyz, 1, 0, 0, 0]
-        mujoco.mj_kinematics(m, d)
-        tj = jax.tree.map(jnp.asarray, task)
-        return np.asarray(
-            predicates.evaluate(
-                tj,
-                jnp.asarray(d.xpos),
-                jnp.asarray(d.xmat.reshape(-1, 3, 3)),
-                jnp.asarray(scene.slot_body),
-                jnp.zeros(len(scene.art_names)),
-            )
-        )
+        each = _predicates_at(scene, task, TASKS[0], {"cookies_1": cookie_xyz})
+        return np.asarray(predicates.goals_hold(jax.tree.map(jnp.asarray, task), each))
 
     top = task.size[p, 2] + task.size[c, 2] / 2
     assert holds((0.1, 0.1, top + 0.001))[0]
@@ -201,6 +200,22 @@ def test_predicates_on_hand_built_states(scene, params):
     assert not holds((0.3, 0.1, task.size[c, 2] / 2))[0]  # beside the plate
     assert not holds((0.1, 0.1, top + 0.1))[0]  # lifted above it
     assert not holds((0.1, 0.1, top + 0.001))[1]  # the biased goal is about the bowl
+
+
+def test_atoms_of_a_two_step_goal(scene):
+    """A LIBERO-10-style goal of two atoms: one placed object counts 1 of 2 and is no success."""
+    two = dataclasses.replace(TASKS[0], faithful=TASKS[0].faithful + TASKS[1].faithful)
+    task = jax.tree.map(np.asarray, C.task_params(scene, two, 0))
+    slots = C.slot_assignment(scene, two)
+    top = {
+        n: task.size[slots["plate_1"], 2] + task.size[slots[n], 2] / 2 + 0.001
+        for n in ("cookies_1", "glazed_rim_porcelain_ramekin_1")
+    }
+    tj = jax.tree.map(jnp.asarray, task)
+    for placed, atoms in [((), 0), (("cookies_1",), 1), (tuple(top), 2)]:
+        each = _predicates_at(scene, task, two, {n: (0.1, 0.1, top[n]) for n in placed})
+        assert int(predicates.atoms_holding(tj, each)[0]) == atoms, placed
+        assert bool(predicates.goals_hold(tj, each)[0]) == (atoms == 2), placed
 
 
 def test_nan_action_marks_trial_invalid_without_touching_batch(vreset, vstep, params):
@@ -242,6 +257,8 @@ def test_expert_solves_faithful_tasks(expert_runs):
     assert np.all(faithful.faithful_grounding)
     assert not np.any(faithful.biased_success)
     assert not np.any(faithful.invalid)
+    # every atom of the instructed goal held (all one-atom goals here)
+    assert faithful.faithful_subgoals.tolist() == [len(t.faithful) for t in TASKS for _ in range(2)]
 
 
 def test_biased_flags_fire_when_expert_does_the_training_task(expert_runs):
@@ -249,6 +266,7 @@ def test_biased_flags_fire_when_expert_does_the_training_task(expert_runs):
     _, biased = expert_runs
     assert np.all(biased.biased_grounding) and np.all(biased.biased_success)
     assert not np.any(biased.faithful_success)
+    assert not np.any(biased.faithful_subgoals)  # the instructed object never reached its goal
 
 
 def test_touching_an_articulation_grounds_its_fixture(env, scene, vreset, params):

@@ -21,6 +21,7 @@ from mjx_cf.metrics import (
     read_trials_csv,
     record_from_json,
     record_to_json,
+    subgoal_table,
     summarize,
     wilson,
     wilson_interval,
@@ -192,6 +193,42 @@ def test_in_domain_table():
         wilson(1, 4).format(),
         mean_of_proportions([3, 1], [4, 4]).format(),
     )
+
+
+def test_subgoal_table_counts_multi_step_trials_only():
+    # LIBERO-10: two two-atom trials (one atom, then both) and a one-atom task that never counts
+    r = [
+        rec("libero_10", "both", 0, faithful_subgoals=1, num_subgoals=2),
+        rec("libero_10", "both", 1, faithful_subgoals=2, num_subgoals=2, faithful_success=True),
+        rec("libero_10", "both", 2, faithful_subgoals=0, num_subgoals=2),
+        rec("libero_10", "single", 0, faithful_subgoals=1, num_subgoals=1),
+        rec("libero_spatial", "t", 0, faithful_subgoals=1, num_subgoals=1),
+        rec("libero_goal", "old", 0),  # written before subgoals were recorded
+    ]
+    t = subgoal_table(r)
+    assert t.columns == (
+        "Head",
+        "Guidance",
+        "ω",
+        "n",
+        "LIBERO-10 ≥1 subgoal",
+        "LIBERO-10 subgoals reached",
+    )
+    assert t.rows == (("l1", "none", "-", "3", wilson(2, 3).format(), "50.0"),)
+    entry = {e["suite"]: e for e in summarize(r)}
+    assert entry["libero_10"]["faithful_subgoals"] == {"trials": 3, "reached": 3, "atoms": 6}
+    assert "faithful_subgoals" not in entry["libero_spatial"]
+    assert subgoal_table(r[3:]).rows == ()
+
+
+def test_subgoal_fields_round_trip_through_csv(tmp_path):
+    r = [
+        rec("libero_10", "both", 0, faithful_subgoals=1, num_subgoals=2),
+        rec("libero_goal", "o", 0),
+    ]
+    back = read_trials_csv(write_trials_csv(tmp_path / "t.csv", r))
+    assert back[0]["faithful_subgoals"] == 1 and back[0]["num_subgoals"] == 2
+    assert "num_subgoals" not in back[1]
 
 
 def test_mcnemar_table_pairs_on_task_and_seed():

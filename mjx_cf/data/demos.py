@@ -298,6 +298,20 @@ def corpus_tag(cfg: DataConfig, which: str) -> str:
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
 
 
+def starved_tasks(group: Group, kept: np.ndarray, cfg: DataConfig) -> list[str]:
+    """Warnings for the group's tasks of >= 4 demos whose expert succeeded in < half of them
+    within the episode length (their demos are dropped: the policy sees that task rarely)."""
+    knob = (
+        "data.long_episode_steps" if group.steps == cfg.long_episode_steps else "data.episode_steps"
+    )
+    return [
+        f"  ! {t.suite} {t.instruction!r}: {int(k)}/{n} expert episodes succeeded within "
+        f"{group.steps} steps (the rest are dropped); raise {knob} to keep more"
+        for t, n, k in zip(group.tasks, group.demos, kept, strict=True)
+        if n >= 4 and 2 * k < n
+    ]
+
+
 def _generate_groups(
     groups: Sequence[Group], cfg: DataConfig, stream: int, verbose: bool, cache_dir=None, log=None
 ):
@@ -349,6 +363,8 @@ def _generate_groups(
                 f"  {g.key.name} ({len(g.tasks)} tasks, {g.steps} steps): {int(k.sum())}/{sum(g.demos)} "
                 f"episodes kept{' (cached)' if cached is not None and hit else ''}, {time.time() - t0:.0f} s"
             )
+            for line in starved_tasks(g, k, cfg):
+                log(line)
         parts.append(arr)
         tasks.extend(g.tasks)
     bar.close()

@@ -48,6 +48,8 @@ class Metrics:
     biased_success: jax.Array  # bool
     faithful_success_step: jax.Array  # i32
     biased_success_step: jax.Array  # i32
+    # i32: the most faithful-goal atoms that held at once (LIBERO-10's two-step goals: 1 = half)
+    faithful_subgoals: jax.Array
     invalid: jax.Array  # bool: a NaN/inf action or physics state was seen
 
 
@@ -133,6 +135,7 @@ class Env:
             biased_success=jnp.bool_(False),
             faithful_success_step=jnp.int32(-1),
             biased_success_step=jnp.int32(-1),
+            faithful_subgoals=jnp.int32(0),
             invalid=jnp.bool_(False),
         )
         touch = contacts.finger_touch_per_finger(data, sc.geom_owner, sc.finger_geoms, nt)
@@ -181,9 +184,10 @@ class Env:
         nt = sc.num_targets
         touch = contacts.finger_touch_per_finger(data, sc.geom_owner, sc.finger_geoms, nt)
         metrics = self._update_metrics(state, data, touch.any(axis=0), step, bad | nan_state)
-        goals = predicates.evaluate(
+        holds = predicates.evaluate_each(
             state.task, data.xpos, data.xmat, jnp.asarray(sc.slot_body), self.art_state(data)
         )
+        goals = predicates.goals_hold(state.task, holds)
         done = state.done | goals[0] | goals[1]
         live = ~state.done
         metrics = metrics.replace(
@@ -198,6 +202,13 @@ class Env:
                 live & goals[1] & (metrics.biased_success_step < 0),
                 step,
                 metrics.biased_success_step,
+            ),
+            faithful_subgoals=jnp.where(
+                live,
+                jnp.maximum(
+                    metrics.faithful_subgoals, predicates.atoms_holding(state.task, holds)[0]
+                ),
+                metrics.faithful_subgoals,
             ),
         )
         return state.replace(data=data, step=step, done=done, metrics=metrics, touch_now=touch)

@@ -220,6 +220,8 @@ def records(batch: TrialBatch, sel: np.ndarray, metrics, extra: dict) -> list[di
                 "first_touch_step": int(metrics.first_touch_step[j]),
                 "faithful_success_step": int(metrics.faithful_success_step[j]),
                 "biased_success_step": int(metrics.biased_success_step[j]),
+                "faithful_subgoals": int(metrics.faithful_subgoals[j]),
+                "num_subgoals": len(t.faithful),
                 "grasp_pos": [float(v) for v in gp],
                 "invalid": bool(metrics.invalid[j]),
                 **extra,

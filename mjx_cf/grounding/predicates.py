@@ -48,9 +48,17 @@ def evaluate(task: TaskParams, xpos, xmat, slot_body, art_state) -> jax.Array:
 
     See `evaluate_each` for the arguments.
     """
-    holds = evaluate_each(task, xpos, xmat, slot_body, art_state)
-    any_pred = jnp.any(task.pred_op > 0, axis=1)
-    return jnp.all(holds, axis=1) & any_pred
+    return goals_hold(task, evaluate_each(task, xpos, xmat, slot_body, art_state))
+
+
+def goals_hold(task: TaskParams, holds: jax.Array) -> jax.Array:
+    """bool[2]: each goal's predicates (`evaluate_each`'s bool[2, P]) all hold; an empty goal never."""
+    return jnp.all(holds, axis=1) & jnp.any(task.pred_op > 0, axis=1)
+
+
+def atoms_holding(task: TaskParams, holds: jax.Array) -> jax.Array:
+    """i32[2]: how many of each goal's (non-padding) predicates hold."""
+    return jnp.sum(holds & (task.pred_op > 0), axis=1).astype(jnp.int32)
 
 
 def evaluate_each(task: TaskParams, xpos, xmat, slot_body, art_state) -> jax.Array:

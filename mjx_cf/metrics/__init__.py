@@ -34,6 +34,7 @@ from mjx_cf.metrics.tables import (
     is_cf_suite,
     mcnemar_table,
     print_table,
+    subgoal_table,
     suite_label,
     summarize,
 )
@@ -62,6 +63,7 @@ __all__ = [
     "record_from_json",
     "record_to_json",
     "save_figure",
+    "subgoal_table",
     "suite_label",
     "summarize",
     "versions",

@@ -46,7 +46,13 @@ TRIAL_FIELDS: dict[str, type] = {
     "invalid": bool,
 }
 # Optional fields the tables use when present (evaluate/ may add them).
-OPTIONAL_FIELDS: dict[str, type] = {"head": str, "scene": str, "target_name": str}
+OPTIONAL_FIELDS: dict[str, type] = {
+    "head": str,
+    "scene": str,
+    "target_name": str,
+    "faithful_subgoals": int,  # the most atoms of the instructed goal that held at once
+    "num_subgoals": int,  # atoms of the instructed goal (2 in LIBERO-10's two-step tasks)
+}
 _GRASP_COLUMNS = ("grasp_x", "grasp_y", "grasp_z")
 _NAN3 = (math.nan, math.nan, math.nan)
 

@@ -33,6 +33,7 @@ from mjx_cf.metrics.tables import (
     confusion_tables,
     in_domain_table,
     mcnemar_table,
+    subgoal_table,
     summarize,
 )
 
@@ -91,6 +92,7 @@ def write_report(
     main = [
         ("cf", cf_table(recs, confidence=confidence)),
         ("in_domain", in_domain_table(recs, confidence=confidence)),
+        ("subgoals", subgoal_table(recs, confidence=confidence)),
         ("mcnemar", mcnemar_table(recs)),
     ]
     confusion = confusion_tables(recs)
@@ -132,6 +134,7 @@ def write_report(
     sections = {
         "cf": "Counterfactual suites",
         "in_domain": "In-domain suites",
+        "subgoals": "Multi-step tasks",
         "mcnemar": "Paired comparisons",
     }
     for name, table in main:

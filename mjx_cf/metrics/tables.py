@@ -1,4 +1,5 @@
-"""Result tables from trial records: paper Tab. III layout, in-domain success, McNemar, Tab. VIII.
+"""Result tables from trial records: paper Tab. III layout, in-domain success, subgoals of
+multi-step tasks, McNemar, Tab. VIII.
 
 Conventions (documented once, used by every table):
 
@@ -314,6 +315,53 @@ def in_domain_table(
     )
 
 
+def _multi_step(recs: Sequence[dict]) -> list[dict]:
+    return [r for r in recs if r.get("num_subgoals", 0) >= 2]
+
+
+def subgoal_table(
+    records: Iterable[Mapping[str, Any]], *, confidence: float = 0.95, digits: int = 1
+) -> Table:
+    """Partial progress on multi-step instructed goals (LIBERO-10's "put both ... in the basket").
+
+    Rows (head, guidance, omega); per suite with such tasks: the share of their trials in which at
+    least one goal atom held (Wilson interval) and the mean share of the goal's atoms that held at
+    once. Records without ``num_subgoals`` (written before it was recorded) are left out.
+    """
+    prep = prepare(records)
+    present = {s for g in prep.groups.values() for s, recs in g.items() if _multi_step(recs)}
+    suites = order_suites(present)
+    columns = ["Head", "Guidance", "ω", "n"]
+    for s in suites:
+        columns += [f"{suite_label(s)} ≥1 subgoal", f"{suite_label(s)} subgoals reached"]
+    rows = []
+    for key in _sorted_keys(prep.groups):
+        group = {s: _multi_step(prep.groups[key].get(s, [])) for s in suites}
+        if not any(group.values()):
+            continue
+        row = [key[0], key[1], omega_label(key[1], key[2]), str(sum(map(len, group.values())))]
+        for s in suites:
+            recs = group[s]
+            if not recs:
+                row += ["-", "-"]
+                continue
+            some = wilson(sum(r["faithful_subgoals"] >= 1 for r in recs), len(recs), confidence)
+            share = sum(r["faithful_subgoals"] / r["num_subgoals"] for r in recs) / len(recs)
+            row += [some.format(digits), f"{100 * share:.{digits}f}"]
+        rows.append(tuple(row))
+    notes = [
+        f"Tasks whose instructed goal has >= 2 atoms only. ≥1 subgoal: trials in which at least one "
+        f"atom held [{100 * confidence:g}% Wilson interval]; subgoals reached: mean share of the "
+        "goal's atoms that held at once (no interval: atoms of one trial are not independent), in %."
+    ]
+    return Table(
+        "Subgoals of multi-step tasks",
+        tuple(columns),
+        tuple(rows),
+        tuple(notes + _common_notes(prep)),
+    )
+
+
 def mcnemar_table(
     records: Iterable[Mapping[str, Any]],
     *,
@@ -476,5 +524,12 @@ def summarize(records: Iterable[Mapping[str, Any]], confidence: float = 0.95) ->
             for m in PAIRED_METRICS:
                 p = _rate(recs, m, confidence)
                 entry[m] = {"k": p.k, "rate": p.p, "lo": p.lo, "hi": p.hi}
+            multi = _multi_step(recs)
+            if multi:
+                entry["faithful_subgoals"] = {
+                    "trials": len(multi),
+                    "reached": sum(r["faithful_subgoals"] for r in multi),
+                    "atoms": sum(r["num_subgoals"] for r in multi),
+                }
             out.append(entry)
     return out
