@@ -11,7 +11,7 @@ import pytest
 
 from mjx_cf.data import demos
 from mjx_cf.scenes import compile as C
-from mjx_cf.scenes.randomize import random_task
+from mjx_cf.scenes.randomize import RandomConfig, random_task
 from mjx_cf.scenes.registry import IN_DOMAIN_SUITES, get_suite
 
 
@@ -68,6 +68,48 @@ def test_basket_scenes_give_in_tasks():
     into = [t for t in tasks if t.faithful[0].op == "in"]
     assert into and all(" in the basket" in t.instruction for t in into)
     assert all(" on the " in t.instruction for t in tasks if t.faithful[0].op == "on")
+
+
+def test_articulated_pretraining_tasks_operate_the_base_layouts_fixtures():
+    key = demos.pretrain_bucket(C.bucket_key(get_suite("libero_goal")[0]))
+    rng = np.random.default_rng(0)
+    cfg = RandomConfig(p_articulated=1.0)
+    pairs = [random_task(key, rng, i, cfg, base_layout="libero_goal/0") for i in range(40)]
+    seen = set()
+    for t, lay in pairs:
+        (goal,) = t.faithful
+        seen.add(goal.op)
+        art = goal.args[0]
+        start = [a for a in lay.init if a[0] in ("open", "turnon")]  # iff it is to be undone
+        assert start == (
+            [("open" if goal.op == "close" else "turnon", art)]
+            if goal.op in ("close", "turnoff")
+            else []
+        )
+        owner = "flat_stove_1" if "stove" in art else "wooden_cabinet_1"
+        assert t.faithful_targets == (owner,) and lay.obj_of_interest == (owner,)
+        level = art.rsplit("_", 2)[-2]
+        words = {"open": f"open the {level} drawer", "close": f"close the {level} drawer"}
+        words |= {"turnon": "turn on the stove", "turnoff": "turn off the stove"}
+        assert t.instruction.startswith(words[goal.op]), t.instruction
+        assert C.bucket_key(t, lay).fixtures == key.fixtures
+    assert seen == {"open", "close", "turnon", "turnoff"}
+    # a bucket without articulations falls back to pick-and-place
+    obj = demos.pretrain_bucket(C.bucket_key(get_suite("libero_object")[0]))
+    t, _ = random_task(obj, rng, 0, cfg, base_layout="libero_object/0")
+    assert t.faithful[0].op in ("on", "in")
+    with pytest.raises(ValueError, match="p_articulated"):
+        RandomConfig(p_articulated=1.5)
+
+
+def test_articulated_share_zero_keeps_the_corpora():
+    """p_articulated = 0 draws nothing more: every corpus before the knob keeps its tag."""
+    cfg = demos.DataConfig(pretrain_tasks=16)
+    on = dataclasses.replace(cfg, randomize=RandomConfig(p_articulated=0.5))
+    assert demos.corpus_tag(cfg, "pretrain") != demos.corpus_tag(on, "pretrain")
+    assert demos.corpus_tag(cfg, "finetune") == demos.corpus_tag(on, "finetune")
+    old = demos.corpus_tasks(cfg, "pretrain")
+    assert demos.corpus_tasks(dataclasses.replace(cfg, randomize=RandomConfig()), "pretrain") == old
 
 
 def test_bad_pretrain_layout_is_named():

@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 
 from mjx_cf.scenes.bddl import Instance, Region
-from mjx_cf.scenes.compile import BucketKey, _template_of, proxy_size
+from mjx_cf.scenes.compile import BucketKey, _template_of, build_scene, proxy_size
 from mjx_cf.scenes.layouts import Layout, get_layout, load_categories
 from mjx_cf.scenes.registry import Predicate, TaskSpec
 
@@ -38,6 +38,16 @@ class RandomConfig:
     p_absent: float = 0.2  # chance that a non-essential slot is left empty
     p_on_fixture: float = 0.2  # chance that an object starts on a fixture top
     categories_exclude: tuple[str, ...] = ()
+    # chance that the task operates one of the base layout's articulations instead of a
+    # pick-and-place (open / close a drawer or door, turn a stove on / off; the articulation
+    # starts in the other state); 0 = pick-and-place only, as every corpus before 2026-12-18
+    p_articulated: float = 0.0
+
+    def __post_init__(self):
+        if not 0.0 <= self.p_articulated <= 1.0:
+            raise ValueError(
+                f"randomize.p_articulated is a probability in [0, 1], got {self.p_articulated}"
+            )
 
 
 def _pools(cfg: RandomConfig) -> dict[str, list[str]]:
@@ -121,21 +131,32 @@ def random_task(
             cat = str(rng.choice(pools[tpl]))
             used[cat] = used.get(cat, 0) + 1
             objects.append(Instance(f"{cat}_{used[cat]}", cat))
-    graspable = [o for o in objects if _template_of(o.category) in ("solid", "open_container")]
-    receptacles = [
-        o for o in objects if _template_of(o.category) in ("flat", "open_container", "basket")
+    scene = build_scene(key)
+    fixture_tops = [
+        r.name for r in scene.fixed_regions if r.name.endswith(("_top_side", "_cook_region"))
     ]
-    subject = graspable[rng.integers(len(graspable))]
-    fixture_tops = [r for r in _fixture_regions(key) if r.endswith(("_top_side", "_cook_region"))]
-    dests = [o.name for o in receptacles if o.category != subject.category] + fixture_tops
-    if not dests:
-        raise ValueError(
-            f"bucket {key.name} of {base.id} has no receptacle for a pick-and-place task; "
-            "choose a base layout with a plate, bowl, basket or a fixture top"
-        )
-    dest = dests[rng.integers(len(dests))]
-    into = any(o.name == dest and _template_of(o.category) == "basket" for o in objects)
-    keep = {subject.name, dest}
+    operate = None  # (op, articulation) of an articulated task
+    dest = None
+    if cfg.p_articulated > 0 and scene.art_names and rng.random() < cfg.p_articulated:
+        art = scene.art_names[rng.integers(len(scene.art_names))]
+        on_off = ("turnon", "turnoff") if _art_kind(art) == "knob" else ("open", "close")
+        operate = (on_off[rng.integers(2)], art)
+        keep: set[str] = set()
+    else:
+        graspable = [o for o in objects if _template_of(o.category) in ("solid", "open_container")]
+        receptacles = [
+            o for o in objects if _template_of(o.category) in ("flat", "open_container", "basket")
+        ]
+        subject = graspable[rng.integers(len(graspable))]
+        dests = [o.name for o in receptacles if o.category != subject.category] + fixture_tops
+        if not dests:
+            raise ValueError(
+                f"bucket {key.name} of {base.id} has no receptacle for a pick-and-place task; "
+                "choose a base layout with a plate, bowl, basket or a fixture top"
+            )
+        dest = dests[rng.integers(len(dests))]
+        into = any(o.name == dest and _template_of(o.category) == "basket" for o in objects)
+        keep = {subject.name, dest}
     objects = [o for o in objects if o.name in keep or rng.random() >= cfg.p_absent]
     # placements: distinct grid cells; some objects on a free fixture top
     cells = _cells(base)
@@ -160,14 +181,28 @@ def random_task(
         regions.append(Region(rname, "main_table", ((cx - j, cy - j, cx + j, cy + j),)))
         init.append(("on", o.name, rname))
         support_of[o.name] = (cx, cy)
-    subj_phrase = _describe(subject, objects, support_of)
-    if subj_phrase is None:  # identical twins and no true phrase: remove the twins
-        objects = [o for o in objects if o.category != subject.category or o.name == subject.name]
-        init = [a for a in init if a[1] in fixture_names or a[1] in {o.name for o in objects}]
-        subj_phrase = _words(subject.category)
-    dest_phrase = _dest_words(dest, objects)
-    template = TEMPLATES[rng.integers(len(TEMPLATES))]
-    instruction = template.format(s=subj_phrase, p="in" if into else "on", d=dest_phrase).lower()
+    if operate is not None:
+        op, art = operate
+        if op in ("close", "turnoff"):  # the articulation starts open / on
+            init.append(("open" if op == "close" else "turnon", art))
+        instruction = _operate_words(op, art)
+        goal = (Predicate(op, (art,)),)
+        owner = scene.fixture_names[scene.art_fixture[scene.art_names.index(art)]]
+    else:
+        subj_phrase = _describe(subject, objects, support_of)
+        if subj_phrase is None:  # identical twins and no true phrase: remove the twins
+            objects = [
+                o for o in objects if o.category != subject.category or o.name == subject.name
+            ]
+            init = [a for a in init if a[1] in fixture_names or a[1] in {o.name for o in objects}]
+            subj_phrase = _words(subject.category)
+        dest_phrase = _dest_words(dest, objects)
+        template = TEMPLATES[rng.integers(len(TEMPLATES))]
+        instruction = template.format(
+            s=subj_phrase, p="in" if into else "on", d=dest_phrase
+        ).lower()
+        goal = (Predicate("in" if into else "on", (subject.name, dest)),)
+        owner = subject.name
     lid = f"random/{index}"
     layout = Layout(
         id=lid,
@@ -180,10 +215,9 @@ def random_task(
         objects=tuple(objects),
         regions=tuple(regions),
         init=tuple(init),
-        goal=(("in" if into else "on", subject.name, dest),),
-        obj_of_interest=(subject.name,),
+        goal=tuple((p.op, *p.args) for p in goal),
+        obj_of_interest=(owner,),
     )
-    goal = (Predicate("in" if into else "on", (subject.name, dest)),)
     task = TaskSpec(
         suite="random",
         name=f"random_{index}",
@@ -192,17 +226,29 @@ def random_task(
         instruction=instruction,
         faithful=goal,
         biased=goal,
-        faithful_targets=(subject.name,),
-        biased_targets=(subject.name,),
+        faithful_targets=(owner,),
+        biased_targets=(owner,),
         max_steps=220,
     )
     return task, layout
 
 
-def _fixture_regions(key: BucketKey) -> list[str]:
-    from mjx_cf.scenes.compile import build_scene
+def _art_kind(art: str) -> str:
+    """'drawer' (a cabinet's ``<cabinet>_<n>_<level>_region``), 'knob' (a stove) or 'door'."""
+    if art.endswith("_region"):
+        return "drawer"
+    return "knob" if "stove" in art else "door"
 
-    return [r.name for r in build_scene(key).fixed_regions]
+
+def _operate_words(op: str, art: str) -> str:
+    """LIBERO's phrasing: "open the top drawer of the cabinet", "turn on the stove"."""
+    kind = _art_kind(art)
+    if kind == "knob":
+        return f"turn {'on' if op == 'turnon' else 'off'} the stove"
+    if kind == "drawer":
+        level = art.rsplit("_", 2)[-2]
+        return f"{op} the {level} drawer of the cabinet"
+    return f"{op} the {art.rsplit('_', 1)[0].replace('_', ' ')}"
 
 
 def _dest_words(dest: str, objects: list[Instance]) -> str:
