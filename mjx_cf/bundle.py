@@ -235,15 +235,25 @@ WORK_CONFIG = "bundle_config.json"
 
 # fields added after recipes were first recorded, left out of the record at these values so that
 # older work dirs and knob-study run dirs still match their own runs
-_LATER_FIELDS = {"train_seed": 0, "finetune_language_dropout": 0.0, "r2_language_dropout": 0.15}
+# (dotted paths into the recipe's dict)
+_LATER_FIELDS = {
+    "train_seed": 0,
+    "finetune_language_dropout": 0.0,
+    "r2_language_dropout": 0.15,
+    "data.randomize.p_articulated": 0.0,
+}
 
 
 def recipe(cfg: BundleConfig) -> dict:
     """``cfg`` as a dict, without the later fields (`_LATER_FIELDS`) at their defaults."""
     d = dataclasses.asdict(cfg)
-    for k, default in _LATER_FIELDS.items():
-        if d[k] == default:
-            del d[k]
+    for path, default in _LATER_FIELDS.items():
+        *parents, leaf = path.split(".")
+        node = d
+        for p in parents:
+            node = node[p]
+        if node[leaf] == default:
+            del node[leaf]
     return d
 
 

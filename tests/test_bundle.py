@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
 
 import pytest
 
 from mjx_cf import bundle
 from mjx_cf.policies.config import ConfigError
+from mjx_cf.scenes.randomize import RandomConfig
 
 TINY = bundle.PRESETS["tiny"]
 
@@ -21,6 +24,19 @@ def test_a_work_dir_keeps_its_recipe(tmp_path):
     with pytest.raises(ConfigError, match="finetune_steps") as e:
         bundle.check_work_dir(other, tmp_path)
     assert "new --work" in str(e.value)
+
+
+def test_the_bundled_recipe_still_reads_as_its_preset():
+    """Fields added since the bundle was made stay out of the record at their defaults, so the
+    shipped checkpoints' recipe (and every older work dir and knob-study run) still matches."""
+    shipped = json.loads((Path(bundle.CHECKPOINT_DIR) / "BUNDLE.json").read_text())
+    record = bundle.config_record(bundle.PRESETS["cpu_all_default"])
+    assert shipped["bundle_config"] == record
+    assert "p_articulated" not in record["data"]["randomize"]
+    on = dataclasses.replace(
+        TINY, data=dataclasses.replace(TINY.data, randomize=RandomConfig(p_articulated=0.5))
+    )
+    assert bundle.config_record(on)["data"]["randomize"]["p_articulated"] == 0.5
 
 
 def test_the_cli_refuses_another_recipe_before_any_work(tmp_path, capsys):
