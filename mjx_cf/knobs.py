@@ -194,6 +194,11 @@ def summarize(point: Point, recs: list[dict]) -> list[dict]:
     ]
 
 
+def _rate(cell: dict) -> float:
+    """A rate cell of `tables.summarize`: {rate, ...}, or the subgoal counts {reached, atoms}."""
+    return cell["reached"] / cell["atoms"] if "atoms" in cell else cell["rate"]
+
+
 def markdown(rows: Sequence[dict], header: str) -> str:
     """One table row per (point, guidance, omega): every suite's rates, in %."""
     suites = tables.order_suites({r["suite"] for r in rows})
@@ -204,6 +209,8 @@ def markdown(rows: Sequence[dict], header: str) -> str:
             cols += [(s, m, f"{lab} {m.replace('_', ' ')}") for m in METRICS]
         else:
             cols.append((s, "faithful_success", f"{lab} success"))
+            if any("faithful_subgoals" in r for r in rows if r["suite"] == s):
+                cols.append((s, "faithful_subgoals", f"{lab} subgoals reached"))
     keys = []
     for r in rows:
         k = (r["point"], r["guidance"], r["omega"])
@@ -220,7 +227,7 @@ def markdown(rows: Sequence[dict], header: str) -> str:
         cells = []
         for s, m, _ in cols:
             r = by.get((point, guidance, omega, s))
-            cells.append("" if r is None else f"{100 * r[m]['rate']:.0f}")
+            cells.append("" if r is None or m not in r else f"{100 * _rate(r[m]):.0f}")
         # valid trials per suite, in column order (invalid trials are left out of every rate)
         n = " / ".join(
             str(by[point, guidance, omega, s]["n"])
@@ -233,7 +240,8 @@ def markdown(rows: Sequence[dict], header: str) -> str:
         "",
         "*Cells: rate in % (Wilson intervals in knobs.json); trials: valid trials per suite, in "
         "column order. Faithful = the instructed task, biased = the layout's training task; a "
-        "vision shortcut is biased > faithful on the CF suites.*",
+        "vision shortcut is biased > faithful on the CF suites. Subgoals reached: atoms of the "
+        "multi-step goals that held at once, over all their atoms.*",
     ]
     return "\n".join(lines) + "\n"
 

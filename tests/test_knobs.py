@@ -138,6 +138,15 @@ def test_markdown_has_one_row_per_point_guidance_and_omega():
     ]
 
 
+def test_markdown_shows_subgoals_where_the_rows_have_them():
+    ten = _row("preset", "none", None, "libero_10", 30, (0.9, 0.9, 0.1, 0.1))
+    ten["faithful_subgoals"] = {"trials": 27, "reached": 20, "atoms": 57}
+    rows = [_row("preset", "none", None, "libero_spatial", 20, (1, 1, 1, 1)), ten]
+    text = knobs.markdown(rows, "# t")
+    assert "| Spatial success | LIBERO-10 success | LIBERO-10 subgoals reached |" in text
+    assert "| preset | none | - | 20 / 30 | 100 | 10 | 35 |" in text  # 20 / 57 atoms
+
+
 @pytest.mark.slow
 def test_tiny_study_end_to_end_and_rerun_continues(tmp_path, capsys):
     argv = [

@@ -325,8 +325,8 @@ def subgoal_table(
     """Partial progress on multi-step instructed goals (LIBERO-10's "put both ... in the basket").
 
     Rows (head, guidance, omega); per suite with such tasks: the share of their trials in which at
-    least one goal atom held (Wilson interval) and the mean share of the goal's atoms that held at
-    once. Records without ``num_subgoals`` (written before it was recorded) are left out.
+    least one goal atom held (Wilson interval) and the share of their goals' atoms that held at
+    once, pooled over the trials. Records without ``num_subgoals`` (written before it was recorded) are left out.
     """
     prep = prepare(records)
     present = {s for g in prep.groups.values() for s, recs in g.items() if _multi_step(recs)}
@@ -346,13 +346,14 @@ def subgoal_table(
                 row += ["-", "-"]
                 continue
             some = wilson(sum(r["faithful_subgoals"] >= 1 for r in recs), len(recs), confidence)
-            share = sum(r["faithful_subgoals"] / r["num_subgoals"] for r in recs) / len(recs)
+            share = sum(r["faithful_subgoals"] for r in recs) / sum(r["num_subgoals"] for r in recs)
             row += [some.format(digits), f"{100 * share:.{digits}f}"]
         rows.append(tuple(row))
     notes = [
         f"Tasks whose instructed goal has >= 2 atoms only. ≥1 subgoal: trials in which at least one "
-        f"atom held [{100 * confidence:g}% Wilson interval]; subgoals reached: mean share of the "
-        "goal's atoms that held at once (no interval: atoms of one trial are not independent), in %."
+        f"atom held [{100 * confidence:g}% Wilson interval]; subgoals reached: the atoms that held at "
+        "once, over all atoms of those trials (no interval: atoms of one trial are not "
+        "independent), in %."
     ]
     return Table(
         "Subgoals of multi-step tasks",
