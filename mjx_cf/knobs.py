@@ -317,10 +317,13 @@ def main(argv: list[str] | None = None) -> int:
             continue
         study = study or Study(args.suite, args.trials, omegas, args.seed, rcfg, paths, guidance)
         recs, seconds = study.run(paths)
+        # every trial of the point (which tasks fail, where the first touch went)
+        trials = metrics_io.write_trials_csv(out / "trials" / f"{point.slug}.csv", recs)
         results[point.label] = {
             "overrides": list(point.overrides),
             "bundle_config": point.record,
             "checkpoints": {k: str(v) for k, v in paths.items()},
+            "trials": str(trials.relative_to(out)),
             "eval_seconds": seconds,
             "rates": summarize(point, recs),
         }

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from mjx_cf import knobs
+from mjx_cf.metrics import read_trials_csv
 from mjx_cf.policies.config import ConfigError
 
 
@@ -92,6 +93,37 @@ def test_a_study_without_guidance_plans_single_branch_units_only():
     ]
 
 
+def test_a_study_keeps_every_trial_of_each_point(tmp_path, stub_training, monkeypatch):
+    def trial(seed, success):
+        return {
+            "suite": "libero_spatial", "task": "t", "task_index": 0, "seed": seed, "omega": 1.0,
+            "guidance": "none", "head": "l1", "first_touched": -1, "first_touched_name": "",
+            "faithful_grounding": success, "biased_grounding": success,
+            "faithful_success": success, "biased_success": success, "first_touch_step": -1,
+            "faithful_success_step": -1, "biased_success_step": -1, "grasp_pos": float("nan"),
+            "invalid": False,
+        }  # fmt: skip
+
+    class FakeStudy:  # the evaluation, without compiling: two trials per point
+        compile_seconds = 0.0
+
+        def __init__(self, *a, **k):
+            pass
+
+        def run(self, paths):
+            return [trial(0, True), trial(1, False)], 1.0
+
+    monkeypatch.setattr(knobs, "Study", FakeStudy)
+    argv = ["--out", str(tmp_path), "--preset", "tiny", "--point", "finetune_steps=7"]
+    assert knobs.main([*argv, "--suite", "libero_spatial", "--guidance", "none"]) == 0
+    points = json.loads((tmp_path / "knobs.json").read_text())["points"]
+    for p in points.values():
+        recs = read_trials_csv(tmp_path / p["trials"])
+        assert [r["seed"] for r in recs] == [0, 1] and recs[0]["faithful_success"]
+        assert p["rates"][0]["faithful_success"]["k"] == sum(r["faithful_success"] for r in recs)
+    assert len({p["trials"] for p in points.values()}) == 2  # one file per point
+
+
 def test_duplicate_points_run_once():
     pts = knobs.make_points("tiny", ["data.lin_demos=3", "data.lin_demos=3"], ["data.lin_demos=3"])
     assert [p.label for p in pts] == ["preset", "data.lin_demos=3"]
@@ -159,6 +191,8 @@ def test_tiny_study_end_to_end_and_rerun_continues(tmp_path, capsys):
     # the recorded command keeps the two-override point one argument
     assert shlex.split(first["command"]) == ["python", "-m", "mjx_cf.knobs", *argv]
     for p in first["points"].values():
+        trials = read_trials_csv(tmp_path / p["trials"])  # every trial of the point
+        assert len(trials) == 20 and {t["guidance"] for t in trials} == {"none", "va"}
         rows = {(r["guidance"], r["suite"]): r for r in p["rates"]}
         assert set(rows) == {("none", "libero_spatial"), ("va", "libero_spatial")}
         assert all(r["n"] == 10 for r in rows.values())  # 10 tasks x 1 trial
