@@ -37,6 +37,7 @@ import jax
 from mjx_cf.data import demos
 from mjx_cf.evaluate.sweep import CHECKPOINT_DIR
 from mjx_cf.policies import checkpoint as ckpt
+from mjx_cf.policies import config as config_lib
 from mjx_cf.policies import training
 from mjx_cf.policies.config import ConfigError
 
@@ -65,12 +66,25 @@ class BundleConfig:
     # seed of every training stage (initialisation, batch order, loss noise); the demos keep
     # `data.seed`. 0 = the bundled runs; others are replicate runs of one recipe on the same demos
     train_seed: int = 0
+    # the policies' width and depth (0 = the `preset`'s): a capacity knob of the recipe. Set on
+    # the first stage of a chain (pretraining, or finetuning with pretrain_steps=0); later
+    # stages take the model of the checkpoint they start from
+    d_model: int = 0
+    num_layers: int = 0
     heads: tuple[str, ...] = ("l1", "flow")
     data: demos.DataConfig = demos.DataConfig()
 
     def __post_init__(self):
         if not isinstance(self.train_seed, int) or self.train_seed < 0:
             raise ConfigError(f"train_seed must be an integer >= 0, got {self.train_seed!r}")
+        for name in ("d_model", "num_layers"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ConfigError(
+                    f"{name} must be an integer >= 0 (0 = the {self.preset!r} policies preset's), "
+                    f"got {v!r}"
+                )
+        self.model_config()  # a width the heads do not divide fails here, before any demos
         if not 0.0 <= self.pretrain_language_dropout < 1.0:
             raise ConfigError(
                 "pretrain_language_dropout is the share of null instructions in pretraining and "
@@ -86,6 +100,11 @@ class BundleConfig:
                 "r2_language_dropout is the share of null instructions in R2's finetuning and "
                 f"must be in (0, 1), got {self.r2_language_dropout}"
             )
+
+    def model_config(self):
+        """The first stage's model: the policies preset's, with `d_model` / `num_layers` if set."""
+        overrides = [f"model.{k}={v}" for k in ("d_model", "num_layers") if (v := getattr(self, k))]
+        return config_lib.apply_overrides(config_lib.get_preset(self.preset), overrides).model
 
 
 # pretraining scenes away from LIBERO-Spatial's (CF-Spatial / CF-Focused are evaluated on a scene
@@ -196,9 +215,21 @@ def _train(
         return out
     overrides = [f"train.steps={steps}", f"train.seed={cfg.train_seed}", f"model.head={head}"]
     overrides += extra
-    if init is not None:
+    if init is None:  # the first stage of a chain sets the model; later ones take the init's
+        m = cfg.model_config()
+        overrides += [f"model.d_model={m.d_model}", f"model.num_layers={m.num_layers}"]
+    else:
         overrides = [o for o in overrides if not o.startswith("model.head")]
     rc = training.make_run_config(cfg.preset, variant, overrides, init)
+    want = cfg.model_config()
+    if (cfg.d_model or cfg.num_layers) and init is not None:
+        got = (rc.model.d_model, rc.model.num_layers)
+        if got != (want.d_model, want.num_layers):
+            raise ConfigError(
+                f"stage {name} starts from {init}, a d_model={got[0]} num_layers={got[1]} model, "
+                f"but the recipe asks for d_model={want.d_model} num_layers={want.num_layers}; "
+                "train the first stage at that size (a new --work, or a knob point of its own)"
+            )
     t0 = time.time()
     res = training.train(rc, data_dir, out, init=init, overwrite=True, progress=sys.stderr.isatty())
     (out / "DONE").write_text(
@@ -241,6 +272,8 @@ _LATER_FIELDS = {
     "finetune_language_dropout": 0.0,
     "r2_language_dropout": 0.15,
     "data.randomize.p_articulated": 0.0,
+    "d_model": 0,
+    "num_layers": 0,
 }
 
 

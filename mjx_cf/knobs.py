@@ -123,7 +123,9 @@ def train_point(out: Path, point: Point, log=print, va: bool = True) -> dict[str
     if cfg.pretrain_steps > 0:
         pretrain = _corpus(out, cfg.data, "pretrain", log)
         key = (pretrain.name, cfg.preset, cfg.pretrain_steps, cfg.pretrain_language_dropout)
-        tag = _hash(key + ((cfg.train_seed,) if cfg.train_seed else ()))
+        key += (cfg.train_seed,) if cfg.train_seed else ()  # (left out at 0: older tags hold)
+        key += (cfg.d_model, cfg.num_layers) if cfg.d_model or cfg.num_layers else ()
+        tag = _hash(key)
         pre = bundle._train_pre(out, f"pre-{tag}", pretrain, cfg, HEAD)
     # the VA never reads an instruction: points that differ only in the VLA's finetuning null
     # share train one VA

@@ -133,3 +133,44 @@ def test_every_stage_gets_its_null_share(tmp_path, monkeypatch):
         "vla_dropout_l1": ("vla_dropout", ["train.language_dropout=0.4"]),
         "va_lora_l1": ("va_lora", []),
     }
+
+
+def test_model_size_sets_the_first_stage_and_is_recorded_only_when_set(tmp_path, monkeypatch):
+    assert "d_model" not in bundle.config_record(TINY)  # older work dirs still match
+    wide = dataclasses.replace(TINY, d_model=48, num_layers=3)
+    record = bundle.config_record(wide)
+    assert (record["d_model"], record["num_layers"]) == (48, 3)
+    with pytest.raises(ConfigError, match="num_layers must be an integer >= 0"):
+        dataclasses.replace(TINY, num_layers=-1)
+    with pytest.raises(ConfigError, match="not divisible by model.num_heads"):
+        dataclasses.replace(TINY, d_model=33)  # the tiny preset's 2 heads
+
+    real = bundle.training.make_run_config
+    bases = {}  # the model of each checkpoint a stage may start from
+    seen = []
+
+    def make(preset, variant, ov, init):
+        seen.append((init, ov))
+        rc = real(preset, variant, ov)
+        return rc if init is None else dataclasses.replace(rc, model=bases[init])
+
+    def train(rc, data, out, **k):
+        seen.append(rc)
+        out.mkdir(parents=True)
+
+    monkeypatch.setattr(bundle.training, "make_run_config", make)
+    monkeypatch.setattr(bundle.training, "train", train)
+    bundle._train_pre(tmp_path, "pre", tmp_path, wide, "l1")
+    model = seen[-1].model
+    assert (model.d_model, model.num_layers) == (48, 3)
+    assert model.num_heads == TINY.model_config().num_heads
+    # a stage started from a checkpoint takes that checkpoint's model, which must be the size the
+    # recipe asks for: a base of another size is refused before anything trains
+    bases = {tmp_path / "pre": model, tmp_path / "tiny_base": TINY.model_config()}
+    bundle._train_vla(tmp_path, "vla", tmp_path, wide, tmp_path / "pre", "l1")
+    init, ov = seen[-2]
+    assert init == tmp_path / "pre" and not any(o.startswith("model.") for o in ov)
+    assert seen[-1].model == model
+    with pytest.raises(ConfigError, match="d_model=32 num_layers=1 model, but the recipe asks"):
+        bundle._train_vla(tmp_path, "vla2", tmp_path, wide, tmp_path / "tiny_base", "l1")
+    assert not (tmp_path / "runs" / "vla2").exists()

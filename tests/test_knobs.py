@@ -67,6 +67,17 @@ def test_points_that_differ_only_in_the_vla_finetune_null_share_share_one_va(
     assert paths[0]["va"].name == f"va-{pts[0].slug}"  # the preset's VA keeps its old run dir
 
 
+def test_points_of_another_model_size_pretrain_their_own_base(tmp_path, stub_training):
+    pts = knobs.make_points("tiny", ["d_model=48", "d_model=48 num_layers=2", "train_seed=1"], [])
+    for p in pts:
+        knobs.train_point(tmp_path, p, log=lambda m: None, va=False)
+    pre = [n for n in stub_training if n.startswith("pre-")]
+    assert len(pre) == len(set(pre)) == 4  # never a base of another size (or seed)
+    c = pts[0].cfg  # the preset's base keeps the tag of the runs made before the size knob
+    key = ("pretrain", c.preset, c.pretrain_steps, c.pretrain_language_dropout)
+    assert pre[0] == f"pre-{knobs._hash(key)}" and pre[3] == f"pre-{knobs._hash(key + (1,))}"
+
+
 def test_a_study_without_guidance_trains_no_va(tmp_path, stub_training):
     (point,) = knobs.make_points("tiny", [], [])
     paths = knobs.train_point(tmp_path, point, log=lambda m: None, va=False)
