@@ -248,6 +248,51 @@ def markdown(rows: Sequence[dict], header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def task_markdown(trials: dict[str, list[dict]]) -> str:
+    """Per task: each point's no-guidance trials (`trials`: point label -> its records), as
+    "faithful successes / trials", with "· a/b atoms" (the subgoals reached) on multi-step goals
+    and "· b biased" (the layout's training task) on the CF suites. Empty when no point has
+    no-guidance trials."""
+    by: dict[tuple[str, str], dict[str, list[dict]]] = {}
+    for label, recs in trials.items():
+        for r in recs:
+            if r["guidance"] == "none":
+                by.setdefault((r["suite"], r["task"]), {}).setdefault(label, []).append(r)
+    if not by:
+        return ""
+    labels = [lab for lab in trials if any(lab in v for v in by.values())]
+    lines = [
+        "## Per task (no guidance)",
+        "",
+        "| Suite | Task | " + " | ".join(f"P{i}" for i in range(len(labels))) + " |",
+        "|---" * (2 + len(labels)) + "|",
+    ]
+
+    def first(key):  # a record of the task (its instruction and index)
+        return next(iter(by[key].values()))[0]
+
+    for suite in tables.order_suites({s for s, _ in by}):
+        keys = sorted((k for k in by if k[0] == suite), key=lambda k: first(k)["task_index"])
+        for key in keys:
+            cells = []
+            for lab in labels:
+                recs = by[key].get(lab, [])
+                if not recs:
+                    cells.append("")
+                    continue
+                cell = f"{sum(r['faithful_success'] for r in recs)}/{len(recs)}"
+                if recs[0].get("num_subgoals", 0) >= 2:
+                    reached = sum(r["faithful_subgoals"] for r in recs)
+                    cell += f" · {reached}/{sum(r['num_subgoals'] for r in recs)} atoms"
+                if tables.is_cf_suite(suite):
+                    cell += f" · {sum(r['biased_success'] for r in recs)} biased"
+                cells.append(cell)
+            name = first(key).get("instruction", key[1])
+            lines.append(f"| {tables.suite_label(suite)} | {name} | " + " | ".join(cells) + " |")
+    lines += ["", *(f"- P{i}: {lab}" for i, lab in enumerate(labels))]
+    return "\n".join(lines) + "\n"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m mjx_cf.knobs", description=__doc__.split("\n\n")[0].replace("``", "")
@@ -346,6 +391,13 @@ def main(argv: list[str] | None = None) -> int:
         f"{device.platform}:{device.device_kind})"
     )
     text = markdown(rows, header)
+    trials = {  # every point's kept trials (points evaluated before trials were kept have none)
+        p.label: metrics_io.read_trials_csv(out / results[p.label]["trials"])
+        for p in points
+        if "trials" in results[p.label]
+    }
+    if per_task := task_markdown(trials):
+        text += "\n" + per_task
     metrics_io.atomic_write_text(out / "knobs.md", text)
     print(text)
     print(

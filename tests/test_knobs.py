@@ -133,6 +133,8 @@ def test_a_study_keeps_every_trial_of_each_point(tmp_path, stub_training, monkey
         assert [r["seed"] for r in recs] == [0, 1] and recs[0]["faithful_success"]
         assert p["rates"][0]["faithful_success"]["k"] == sum(r["faithful_success"] for r in recs)
     assert len({p["trials"] for p in points.values()}) == 2  # one file per point
+    md = (tmp_path / "knobs.md").read_text()  # read back into the per-task table
+    assert "| Spatial | t | 1/2 | 1/2 |" in md and "- P1: finetune_steps=7" in md
 
 
 def test_duplicate_points_run_once():
@@ -179,6 +181,40 @@ def test_markdown_has_one_row_per_point_guidance_and_omega():
         "| preset | none | - | 30 / 20 | 50 | 25 | 10 | 0 | 75 |",
         "| preset | va | 2 | 30 / 20 | 60 | 20 | 20 | 0 | 65 |",
     ]
+
+
+def _trial(task, index, suite, success, guidance="none", subgoals=None, biased=False):
+    rec = {
+        "suite": suite, "task": task, "task_index": index, "instruction": task.replace("_", " "),
+        "guidance": guidance, "faithful_success": success, "biased_success": biased,
+    }  # fmt: skip
+    if subgoals is not None:
+        rec.update(faithful_subgoals=subgoals, num_subgoals=2)
+    return rec
+
+
+def test_per_task_table_counts_each_points_no_guidance_trials():
+    a = [
+        _trial("put_both", 1, "libero_10", True, subgoals=2),
+        _trial("put_both", 1, "libero_10", False, subgoals=1),
+        _trial("book", 0, "libero_10", False),
+        _trial("book", 0, "libero_10", True, guidance="va"),  # guided: not in the table
+        _trial("cookie", 0, "libero_cf_spatial", False, biased=True),
+    ]
+    b = [
+        _trial("book", 0, "libero_10", True),
+        _trial("put_both", 1, "libero_10", False, subgoals=0),
+    ]
+    text = knobs.task_markdown({"preset": a, "data.lin_demos=3": b, "guided only": a[3:4]})
+    rows = [ln for ln in text.splitlines() if ln.startswith("| ")]
+    assert rows[0] == "| Suite | Task | P0 | P1 |"  # a point without unguided trials: no column
+    assert rows[1:] == [  # suites in the tables' order, tasks in their suite's order
+        "| CF-Spatial | cookie | 0/1 · 1 biased |  |",
+        "| LIBERO-10 | book | 0/1 | 1/1 |",
+        "| LIBERO-10 | put both | 1/2 · 3/4 atoms | 0/1 · 0/2 atoms |",
+    ]
+    assert "- P1: data.lin_demos=3" in text
+    assert knobs.task_markdown({"preset": a[3:4]}) == ""
 
 
 def test_markdown_shows_subgoals_where_the_rows_have_them():
