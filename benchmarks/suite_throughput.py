@@ -67,7 +67,10 @@ def main(argv=None) -> int:
     prepared = []
     for u in units:
         apply, params = guided_apply_for(u, "final", "constant")
-        ev = Evaluator(u.batch, rollout_cfg(u.batch.max_steps), apply, seed=args.seed)
+        cfg = rollout_cfg(u.batch.max_steps)
+        ev = Evaluator(
+            u.batch, cfg, apply, seed=args.seed, tokens=u.batch.tokens_for(u.cond.config)
+        )
         prepared.append((u, ev, params, min(args.chunk_size, len(u.batch.task_index))))
     print(
         f"# suite_throughput: {', '.join(suites)}; {len(units)} compiled units, {args.trials} trials/task, "

@@ -41,6 +41,9 @@ from mjx_cf.policies import config as config_lib
 from mjx_cf.policies import training
 from mjx_cf.policies.config import ConfigError
 
+# recipe fields that set the first stage's ModelConfig field of the same name (0 = the preset's)
+MODEL_KNOBS = ("d_model", "num_layers", "max_tokens")
+
 
 @dataclasses.dataclass(frozen=True)
 class BundleConfig:
@@ -66,18 +69,21 @@ class BundleConfig:
     # seed of every training stage (initialisation, batch order, loss noise); the demos keep
     # `data.seed`. 0 = the bundled runs; others are replicate runs of one recipe on the same demos
     train_seed: int = 0
-    # the policies' width and depth (0 = the `preset`'s): a capacity knob of the recipe. Set on
-    # the first stage of a chain (pretraining, or finetuning with pretrain_steps=0); later
-    # stages take the model of the checkpoint they start from
+    # the policies' width and depth and their instruction length in token ids (0 = the
+    # `preset`'s; at the default 24 ids = 12 words two LIBERO-10 / CF-Long instructions lose the
+    # words naming their second target, `tokenizer.lost_words`). Set on the first stage of a chain
+    # (pretraining, or finetuning with pretrain_steps=0); later stages take the model of the
+    # checkpoint they start from
     d_model: int = 0
     num_layers: int = 0
+    max_tokens: int = 0
     heads: tuple[str, ...] = ("l1", "flow")
     data: demos.DataConfig = demos.DataConfig()
 
     def __post_init__(self):
         if not isinstance(self.train_seed, int) or self.train_seed < 0:
             raise ConfigError(f"train_seed must be an integer >= 0, got {self.train_seed!r}")
-        for name in ("d_model", "num_layers"):
+        for name in MODEL_KNOBS:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ConfigError(
@@ -101,9 +107,14 @@ class BundleConfig:
                 f"must be in (0, 1), got {self.r2_language_dropout}"
             )
 
+    def model_knobs(self) -> tuple[int, ...]:
+        """The `MODEL_KNOBS` values, () when none is set (the preset's model)."""
+        values = tuple(getattr(self, k) for k in MODEL_KNOBS)
+        return values if any(values) else ()
+
     def model_config(self):
-        """The first stage's model: the policies preset's, with `d_model` / `num_layers` if set."""
-        overrides = [f"model.{k}={v}" for k in ("d_model", "num_layers") if (v := getattr(self, k))]
+        """The first stage's model: the policies preset's, with the `MODEL_KNOBS` that are set."""
+        overrides = [f"model.{k}={v}" for k in MODEL_KNOBS if (v := getattr(self, k))]
         return config_lib.apply_overrides(config_lib.get_preset(self.preset), overrides).model
 
 
@@ -112,12 +123,14 @@ class BundleConfig:
 _HELD_OUT_PRETRAIN = ("libero_object/0", "libero_goal/0", "libero_10/0")
 
 PRESETS = {
-    # the GPU recipe: the paper's 50 demos per in-domain task, the default model, the bundled
-    # recipe's null shares (15% of the VLA's finetuning instructions, 30% of R2's; see below)
+    # the GPU recipe: the paper's 50 demos per in-domain task, the default model reading 40 token
+    # ids (20 words), the bundled recipe's null shares (15% of the VLA's finetuning instructions,
+    # 30% of R2's; see below)
     "default": BundleConfig(
         data=demos.DataConfig(pretrain_layouts=_HELD_OUT_PRETRAIN),
         finetune_language_dropout=0.15,
         r2_language_dropout=0.3,
+        max_tokens=40,  # every registered instruction whole (24 ids cut two second targets)
     ),
     # CPU-sized, LIBERO-Spatial scenes only (CF-Spatial, CF-Focused): ~16 min on 2 cores
     "cpu": BundleConfig(
@@ -217,17 +230,17 @@ def _train(
     overrides += extra
     if init is None:  # the first stage of a chain sets the model; later ones take the init's
         m = cfg.model_config()
-        overrides += [f"model.d_model={m.d_model}", f"model.num_layers={m.num_layers}"]
+        overrides += [f"model.{k}={getattr(m, k)}" for k in MODEL_KNOBS]
     else:
         overrides = [o for o in overrides if not o.startswith("model.head")]
     rc = training.make_run_config(cfg.preset, variant, overrides, init)
     want = cfg.model_config()
-    if (cfg.d_model or cfg.num_layers) and init is not None:
-        got = (rc.model.d_model, rc.model.num_layers)
-        if got != (want.d_model, want.num_layers):
+    if cfg.model_knobs() and init is not None:
+        got = " ".join(f"{k}={getattr(rc.model, k)}" for k in MODEL_KNOBS)
+        asked = " ".join(f"{k}={getattr(want, k)}" for k in MODEL_KNOBS)
+        if got != asked:
             raise ConfigError(
-                f"stage {name} starts from {init}, a d_model={got[0]} num_layers={got[1]} model, "
-                f"but the recipe asks for d_model={want.d_model} num_layers={want.num_layers}; "
+                f"stage {name} starts from {init}, a {got} model, but the recipe asks for {asked}; "
                 "train the first stage at that size (a new --work, or a knob point of its own)"
             )
     t0 = time.time()
@@ -274,6 +287,7 @@ _LATER_FIELDS = {
     "data.randomize.p_articulated": 0.0,
     "d_model": 0,
     "num_layers": 0,
+    "max_tokens": 0,
 }
 
 

@@ -124,7 +124,7 @@ def train_point(out: Path, point: Point, log=print, va: bool = True) -> dict[str
         pretrain = _corpus(out, cfg.data, "pretrain", log)
         key = (pretrain.name, cfg.preset, cfg.pretrain_steps, cfg.pretrain_language_dropout)
         key += (cfg.train_seed,) if cfg.train_seed else ()  # (left out at 0: older tags hold)
-        key += (cfg.d_model, cfg.num_layers) if cfg.d_model or cfg.num_layers else ()
+        key += cfg.model_knobs()  # (d_model, num_layers, max_tokens) when any is set
         tag = _hash(key)
         pre = bundle._train_pre(out, f"pre-{tag}", pretrain, cfg, HEAD)
     # the VA never reads an instruction: points that differ only in the VLA's finetuning null

@@ -88,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
             f"omega {list(sweep.omega)}, suites {list(sweep.suites)}, {sweep.trials} trials/task, "
             f"device {jax.devices()[0].device_kind}"
         )
+        for line in sweep_lib.truncated_instructions(units):
+            print(line)
     from tqdm.auto import tqdm
 
     bar = tqdm(

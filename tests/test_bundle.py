@@ -171,6 +171,9 @@ def test_model_size_sets_the_first_stage_and_is_recorded_only_when_set(tmp_path,
     init, ov = seen[-2]
     assert init == tmp_path / "pre" and not any(o.startswith("model.") for o in ov)
     assert seen[-1].model == model
-    with pytest.raises(ConfigError, match="d_model=32 num_layers=1 model, but the recipe asks"):
+    with pytest.raises(
+        ConfigError,
+        match="a d_model=32 num_layers=1 max_tokens=24 model, but the recipe asks for d_model=48",
+    ):
         bundle._train_vla(tmp_path, "vla2", tmp_path, wide, tmp_path / "tiny_base", "l1")
     assert not (tmp_path / "runs" / "vla2").exists()

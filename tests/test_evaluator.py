@@ -137,3 +137,28 @@ def test_each_trial_stops_counting_at_its_own_horizon(setup, single):
     last = CFG.wait_steps + SHORT  # env steps count the no-op wait too
     assert (step[short] <= last).all()  # -1 (none) or a touch within the horizon
     assert (step[long] > last).any(), "no touch after the short horizon: the check would not bind"
+
+
+def test_trials_are_tokenized_at_the_policys_length():
+    from mjx_cf.evaluate.sweep import truncated_instructions
+    from mjx_cf.policies.config import ModelConfig
+    from mjx_cf.policies.tokenizer import tokenize_batch
+
+    tasks = [t for t in get_suite("libero_cf_long") if "front compartment" in t.instruction]
+    (batch,) = make_trials(tasks, 1, [1.0])
+    assert batch.tokens_for(ModelConfig()) is batch.tokens  # the default length: as stored
+    wide = batch.tokens_for(ModelConfig(max_tokens=40))
+    assert np.array_equal(wide, tokenize_batch(list(batch.instructions), max_tokens=40))
+    assert np.array_equal(wide[:, :24], batch.tokens)
+
+    @dataclasses.dataclass
+    class Policy:  # what truncated_instructions reads of a loaded policy
+        name: str
+        config: ModelConfig
+
+    def unit(width):
+        return Unit("l1", "none", batch, Policy("vla", ModelConfig(max_tokens=width)), None, 0, 1)
+
+    (line,) = truncated_instructions([unit(24), unit(24)])  # once per instruction and length
+    assert "without 'mug to right of caddy'" in line and "model.max_tokens=24" in line
+    assert truncated_instructions([unit(40)]) == []

@@ -52,6 +52,32 @@ def test_tokenizer_unknown_words_stems_and_truncation():
         tokenizer.tokenize_batch("not a list")
 
 
+def test_tokenizer_length_and_the_words_a_length_loses():
+    text = (
+        "put the book in the front compartment of the caddy and put the yellow and white mug "
+        "to the right of the caddy"
+    )  # CF-Long: 17 words without articles
+    short, long = tokenizer.tokenize(text), tokenizer.tokenize(text, max_tokens=40)
+    assert long.shape == (40,) and np.array_equal(long[:24], short)  # a longer one extends it
+    assert np.count_nonzero(long.reshape(20, 2)[:, 0]) == 17
+    assert tokenizer.lost_words(text) == ["mug", "to", "right", "of", "caddy"]
+    assert tokenizer.lost_words(text, 40) == []
+    batch = tokenizer.tokenize_batch([text, ""], max_tokens=40)
+    assert batch.shape == (2, 40) and not batch[1].any()
+    with pytest.raises(ValueError, match="multiple of 2"):
+        tokenizer.tokenize(text, max_tokens=25)
+
+
+def test_every_registered_instruction_fits_40_token_ids():
+    from mjx_cf.scenes.registry import get_suite, list_suites
+
+    texts = [t.instruction for s in list_suites() for t in get_suite(s)]
+    assert all(not tokenizer.lost_words(t, 40) for t in texts)
+    # at the default 24 ids, what is lost (the second target of two instructions among them)
+    lost = {t: tokenizer.lost_words(t) for t in texts if tokenizer.lost_words(t)}
+    assert ["on", "right", "plate"] in lost.values()
+
+
 # --------------------------------------------------------------------------------- configs
 
 

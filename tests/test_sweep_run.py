@@ -40,6 +40,12 @@ def test_sweep_end_to_end(uninterrupted, capsys):
     assert sweep.main([*ARGS, "--out", str(uninterrupted)]) == 0
     printed = capsys.readouterr().out
     assert "(2 compiled programs," in printed  # none + one program for every two-branch variant
+    # the one CF-Spatial instruction past 12 words is named, with what the policy misses
+    assert (
+        "next to the cookie box and place it on the plate' is read as its first 12 words "
+        in printed
+    )
+    assert "(without 'plate')" in printed
     for name in ("results.json", "trials.csv", "report.md", "run.json"):
         assert (uninterrupted / name).is_file(), name
     rows = _rows(uninterrupted)

@@ -272,6 +272,35 @@ def test_flow_head_with_language_dropout(dataset, tmp_path):
     assert np.all(np.abs(a) <= 1.0)
 
 
+def _one_instruction_per_task(seed, n):
+    """A toy corpus whose tokens are each task's manifest instruction (as demo corpora are),
+    with a few null-instruction samples."""
+    arrays, manifest = dataset_lib.make_synthetic_dataset(seed, n)
+    texts = [t["instruction"] for t in manifest["tasks"]]
+    arrays["tokens"] = tokenizer.tokenize_batch(texts)[arrays["task_id"]]
+    arrays["tokens"][:5] = 0
+    return dataset_lib.Dataset(arrays, manifest)
+
+
+def test_a_corpus_is_reencoded_at_the_models_token_length(tmp_path):
+    ds = _one_instruction_per_task(3, 256)
+    wide = dataset_lib.tokens_at(ds, 40)
+    assert wide.shape == (256, 40) and np.array_equal(wide[:, :24], ds.arrays["tokens"])
+    assert not wide[:5].any()  # null instructions stay null
+    mixed, _ = dataset_lib.make_synthetic_dataset(3, 256)  # several phrasings per task
+    with pytest.raises(dataset_lib.DatasetError, match="train with model.max_tokens=24"):
+        dataset_lib.tokens_at(dataset_lib.Dataset(mixed, ds.manifest), 40)
+    config = training.make_run_config(
+        "tiny", "vla", ("train.steps=3", "train.save_interval=3", "model.max_tokens=40")
+    )
+    run = training.train(config, ds, tmp_path / "wide", progress=False)
+    cfg, graphdef, params = ckpt.load_policy(run.run_dir)
+    assert cfg.max_tokens == 40
+    obs = {k: jnp.asarray(ds.arrays[k][:4]) for k in ("proprio", "objects", "object_mask")}
+    chunk = model_lib.apply_chunk(graphdef, params, obs, jnp.asarray(wide[:4]), jax.random.key(0))
+    assert chunk.shape == (4, cfg.horizon, 7) and bool(jnp.all(jnp.isfinite(chunk)))
+
+
 def test_language_dropout_rate():
     tokens = jnp.ones((4000, 24), jnp.int32)
     dropped = training.drop_language(tokens, jax.random.key(0), 0.25)

@@ -24,7 +24,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mjx_cf import distributed
 from mjx_cf.env.env import Env
 from mjx_cf.evaluate.rollout import RolloutConfig, make_expert_rollout, make_rollout
-from mjx_cf.policies.tokenizer import tokenize_batch
+from mjx_cf.policies.tokenizer import VOCAB_SIZE, tokenize_batch
 from mjx_cf.scenes import compile as sc_compile
 from mjx_cf.scenes.registry import TaskSpec
 
@@ -36,11 +36,20 @@ class TrialBatch:
     scene: sc_compile.Scene
     tasks: tuple[TaskSpec, ...]
     params: sc_compile.TaskParams  # stacked over the bucket's tasks (device arrays)
-    tokens: np.ndarray  # i32[num_tasks, L]
+    tokens: np.ndarray  # i32[num_tasks, L] at the tokenizer's default length
     task_index: np.ndarray  # i32[N] index into tasks
     trial: np.ndarray  # i32[N] trial number within its task
     omega: np.ndarray  # f32[N]
     max_steps: int  # the longest horizon of the batch's tasks (static: the scan length)
+    instructions: tuple[str, ...] = ()  # each task's instruction as given to the policy
+
+    def tokens_for(self, config) -> np.ndarray:
+        """i32[num_tasks, config.max_tokens]: the instructions as a model of `config` reads them."""
+        if self.tokens.shape[1] == config.max_tokens and config.vocab_size == VOCAB_SIZE:
+            return self.tokens
+        if len(self.instructions) != len(self.tasks):
+            raise ValueError("this TrialBatch has no instructions to tokenize at another length")
+        return tokenize_batch(self.instructions, config.vocab_size, config.max_tokens)
 
     @property
     def horizons(self) -> np.ndarray:
@@ -87,6 +96,7 @@ def make_trials(
                 tasks=tuple(sub),
                 params=params,
                 tokens=tokenize_batch(text),
+                instructions=tuple(text),
                 task_index=np.repeat(np.arange(nt, dtype=np.int32), trials * no),
                 trial=np.tile(np.repeat(np.arange(trials, dtype=np.int32), no), nt),
                 omega=np.tile(np.asarray(omegas, np.float32), nt * trials),
@@ -120,6 +130,7 @@ class Evaluator:
         seed: int = 0,
         expert_row: int | None = None,
         num_devices: int | None = None,
+        tokens: np.ndarray | None = None,
     ):
         self.batch = batch
         self.seed = seed
@@ -127,7 +138,8 @@ class Evaluator:
         self.sharding = trials_sharding(num_devices)
         self.num_devices = self.sharding.mesh.devices.size
         params_all = batch.params
-        tokens_all = jnp.asarray(batch.tokens)
+        # the instructions at the policy's token length (`TrialBatch.tokens_for`)
+        tokens_all = jnp.asarray(batch.tokens if tokens is None else tokens)
         global_index = jnp.asarray(np.array([t.index for t in batch.tasks], np.int32))
         horizons = jnp.asarray(batch.horizons)
         if expert_row is None:

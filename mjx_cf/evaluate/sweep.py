@@ -38,6 +38,7 @@ from mjx_cf.guidance.cag import (
 )
 from mjx_cf.policies import checkpoint as ckpt
 from mjx_cf.policies import model as model_lib
+from mjx_cf.policies import tokenizer
 from mjx_cf.scenes.registry import get_suite
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
@@ -145,6 +146,24 @@ def plan(
 TWO_BRANCH_VARIANTS = SAME_PARAMS_VARIANTS + PRIOR_VARIANTS
 
 
+def truncated_instructions(units: Sequence[Unit]) -> list[str]:
+    """One line per instruction that a unit's policy reads cut short (its `max_tokens` ids hold
+    half as many words): the suite, the words it never sees, and the fix."""
+    seen, lines = set(), []
+    for u in units:
+        width = u.cond.config.max_tokens
+        for task, text in zip(u.batch.tasks, u.batch.instructions, strict=True):
+            lost = tokenizer.lost_words(text, width)
+            if lost and (text, width) not in seen:
+                seen.add((text, width))
+                lines.append(
+                    f"note: {task.suite} {text!r} is read as its first {width // 2} words "
+                    f"(without {' '.join(lost)!r}) by {u.cond.name} (model.max_tokens={width}); "
+                    "a policy trained with model.max_tokens=40 reads every registered instruction"
+                )
+    return lines
+
+
 def program_of(variant: str) -> str:
     """The compiled program a variant runs on: the two-branch variants share 'two_branch'."""
     return "two_branch" if variant in TWO_BRANCH_VARIANTS else variant
@@ -224,7 +243,10 @@ def run(
         key = (id(unit.batch), unit.head, program_of(unit.guidance), unit.cond.config)
         ev = evaluators.get(key)
         if ev is None:
-            ev = Evaluator(unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed)
+            tokens = unit.batch.tokens_for(unit.cond.config)
+            ev = Evaluator(
+                unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed, tokens=tokens
+            )
             evaluators[key] = ev
             to_compile.append((ev, params, min(chunk_size, len(unit.batch.task_index))))
         work.append((unit, todo, ev, params))

@@ -217,6 +217,34 @@ SYNTHETIC_TEMPLATES = ("pick up the {} block", "grasp the {} block", "move to th
 ACTION_SCALE = 0.05  # m per unit of translation action (DESIGN.md)
 
 
+def tokens_at(
+    dataset: Dataset, max_tokens: int, vocab_size: int = tokenizer.VOCAB_SIZE
+) -> np.ndarray:
+    """i32[N, max_tokens]: every sample's instruction re-encoded at another length, from the
+    manifest's task instructions (``task_id``); null-instruction samples stay null.
+
+    Raises:
+      DatasetError: when the stored tokens are not those instructions' (checked at their own
+        length), so a re-encoding would change what the corpus says.
+    """
+    stored = dataset.arrays["tokens"]
+    texts = [t["instruction"] for t in dataset.manifest["tasks"]]
+    task_id = dataset.arrays["task_id"]
+    null = ~np.any(stored != 0, axis=1)
+    same = tokenizer.tokenize_batch(texts, vocab_size, stored.shape[1])[task_id]
+    bad = np.nonzero(~null & np.any(same != stored, axis=1))[0]
+    if len(bad):
+        raise DatasetError(
+            f"{len(bad)} samples' tokens (first: sample {bad[0]}, task {int(task_id[bad[0]])}) are "
+            "not their task's instruction as the manifest gives it, so they cannot be re-encoded at "
+            f"max_tokens={max_tokens}; regenerate the corpus or train with "
+            f"model.max_tokens={stored.shape[1]}"
+        )
+    out = tokenizer.tokenize_batch(texts, vocab_size, max_tokens)[task_id]
+    out[null] = 0
+    return out
+
+
 def expert_chunk(ee: np.ndarray, target: np.ndarray, horizon: int) -> np.ndarray:
     """The toy expert's chunk from ``ee f32[3]`` towards ``target f32[3]`` -> ``f32[H, 7]``."""
     ee = np.array(ee, np.float64)

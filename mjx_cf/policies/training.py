@@ -313,6 +313,10 @@ def device_data(dataset: dataset_lib.Dataset, model_cfg: ModelConfig) -> dict[st
             f"set model.horizon <= {dataset.horizon} or regenerate the data"
         )
     arrays = dict(dataset.arrays)
+    if arrays["tokens"].shape[1] != model_cfg.max_tokens:  # corpora store the default length
+        arrays["tokens"] = dataset_lib.tokens_at(
+            dataset, model_cfg.max_tokens, model_cfg.vocab_size
+        )
     arrays["actions"] = arrays["actions"][:, : model_cfg.horizon]
     arrays["action_mask"] = arrays["action_mask"][:, : model_cfg.horizon]
     max_id = int(arrays["tokens"].max(initial=0))
