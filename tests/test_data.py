@@ -178,3 +178,7 @@ def test_tasks_whose_expert_rarely_finishes_in_time_are_named():
     assert "raise data.episode_steps" in lines[0]
     long = dataclasses.replace(group, steps=200)
     assert "raise data.long_episode_steps" in demos.starved_tasks(long, np.array([5, 4, 0]), cfg)[0]
+    assert "action_noise" not in lines[0]
+    noisy = dataclasses.replace(cfg, action_noise=0.2)  # a noisier expert: name that knob too
+    (line,) = demos.starved_tasks(group, np.array([10, 2, 0]), noisy)
+    assert "or lower data.action_noise (now 0.2, default 0.1)" in line

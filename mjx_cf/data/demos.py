@@ -304,6 +304,9 @@ def starved_tasks(group: Group, kept: np.ndarray, cfg: DataConfig) -> list[str]:
     knob = (
         "data.long_episode_steps" if group.steps == cfg.long_episode_steps else "data.episode_steps"
     )
+    default_noise = DataConfig.__dataclass_fields__["action_noise"].default
+    if cfg.action_noise > default_noise:  # the noisier expert fails more often, whatever the length
+        knob += f" or lower data.action_noise (now {cfg.action_noise:g}, default {default_noise:g})"
     return [
         f"  ! {t.suite} {t.instruction!r}: {int(k)}/{n} expert episodes succeeded within "
         f"{group.steps} steps (the rest are dropped); raise {knob} to keep more"
