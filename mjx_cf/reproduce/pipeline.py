@@ -148,6 +148,8 @@ def reproduce(
     ]
     stores1 = execute.open_stores(out, phase1, config)
     _log_plan(log, "phase 1", phase1, stores1)
+    for line in sweep_lib.truncated_instructions([u for ps in phase1 for u in ps.units]):
+        log("  " + line)
     s1 = execute.run_specs(phase1, stores1, preset, deadline, progress, device["summary"])
     total = s1.chunks_total
     if not s1.complete:
