@@ -228,13 +228,12 @@ def _train(
         return out
     overrides = [f"train.steps={steps}", f"train.seed={cfg.train_seed}", f"model.head={head}"]
     overrides += extra
+    want = cfg.model_config()
     if init is None:  # the first stage of a chain sets the model; later ones take the init's
-        m = cfg.model_config()
-        overrides += [f"model.{k}={getattr(m, k)}" for k in MODEL_KNOBS]
+        overrides += [f"model.{k}={getattr(want, k)}" for k in MODEL_KNOBS]
     else:
         overrides = [o for o in overrides if not o.startswith("model.head")]
     rc = training.make_run_config(cfg.preset, variant, overrides, init)
-    want = cfg.model_config()
     if cfg.model_knobs() and init is not None:
         got = " ".join(f"{k}={getattr(rc.model, k)}" for k in MODEL_KNOBS)
         asked = " ".join(f"{k}={getattr(want, k)}" for k in MODEL_KNOBS)
