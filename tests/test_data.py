@@ -182,3 +182,82 @@ def test_tasks_whose_expert_rarely_finishes_in_time_are_named():
     noisy = dataclasses.replace(cfg, action_noise=0.2)  # a noisier expert: name that knob too
     (line,) = demos.starved_tasks(group, np.array([10, 2, 0]), noisy)
     assert "or lower data.action_noise (now 0.2, default 0.1)" in line
+
+
+def test_takeover_ranges_parse_and_bad_ones_name_the_fix():
+    assert demos.parse_takeover("0.1:0.6") == (0.1, 0.6)
+    assert demos.parse_takeover("0:0") == (0.0, 0.0)
+    for bad in ("0.6", "a:b", "0.7:0.2", "0.1:1.0", "-0.1:0.5"):
+        with pytest.raises(ValueError, match=r"e\.g\. 0\.1:0\.6"):
+            demos.parse_takeover(bad)
+
+
+def test_the_recovery_cli_refuses_bad_input_before_any_rollout(tmp_path, capsys):
+    from mjx_cf.data.__main__ import main
+
+    with pytest.raises(SystemExit):
+        main(["recovery", "--out", str(tmp_path / "r")])  # no --policy
+    assert "recovery needs --policy" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["finetune", "--out", str(tmp_path / "f"), "--base", "x"])
+    assert "recovery options" in capsys.readouterr().err
+    (tmp_path / "taken").mkdir()
+    args = ["recovery", "--out", str(tmp_path / "taken"), "--policy", str(tmp_path / "none")]
+    assert main(args) == 2
+    assert "exists; pass --overwrite" in capsys.readouterr().err
+    args = ["recovery", "--out", str(tmp_path / "r"), "--policy", str(tmp_path / "none")]
+    assert main(args) == 2
+    assert "no checkpoint at" in capsys.readouterr().err
+    assert main([*args, "--base", str(tmp_path / "nobase")]) == 2
+    assert "is not a dataset" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]  # nothing written
+
+
+def test_recovery_corpus_appends_to_its_base_and_records_the_policy(tmp_path, monkeypatch):
+    from mjx_cf.evaluate.sweep import bundled_path
+    from mjx_cf.policies import checkpoint as ckpt
+    from mjx_cf.policies import dataset as ds
+
+    base_arrays, base_manifest = ds.make_synthetic_dataset(0, 40)
+    ds.save_dataset(tmp_path / "base", base_arrays, base_manifest)
+    seen = []
+
+    def fake_generate(
+        scene, tasks, demos_per_task, cfg, layouts, stream, progress, steps, takeover
+    ):
+        # one episode of 3 steps per task, as `generate` returns successful ones
+        seen.append((len(tasks), cfg.batch, stream, steps, takeover.lo, takeover.hi))
+        n = 3 * len(tasks)
+        arr, _ = ds.make_synthetic_dataset(1, n)
+        arr["episode"] = np.repeat(np.arange(len(tasks), dtype=np.int32), 3)
+        arr["task_id"] = arr["episode"].copy()
+        return {**arr, "kept_per_task": np.ones(len(tasks), np.int64)}
+
+    monkeypatch.setattr(demos, "generate", fake_generate)
+    monkeypatch.setattr(C, "build_scene", lambda key: key)
+    cfg = demos.DataConfig(layout_suites=("libero_10",), lin_demos=20, batch=50)
+    policy = bundled_path("vla", "l1")
+    path, summary = demos.build_recovery(cfg, policy, tmp_path / "r", (0.1, 0.5), tmp_path / "base")
+    groups = demos.corpus_tasks(cfg, "finetune")
+    # one call per group, batch = its episodes (<= cfg.batch), takeover steps from the fractions
+    assert seen == [
+        (len(g.tasks), min(50, sum(g.demos)), demos.RECOVERY_STREAM, g.steps,
+         int(0.1 * g.steps), int(0.5 * g.steps))
+        for g in groups
+    ]  # fmt: skip
+    out = ds.load_dataset(path)
+    n_base = len(base_manifest["tasks"])
+    assert out.manifest["tasks"][:n_base] == base_manifest["tasks"]
+    assert [t["instruction"] for t in out.manifest["tasks"][n_base:]] == [
+        t.instruction for g in groups for t in g.tasks
+    ]
+    assert out.manifest["num_samples"] == 40 + 3 * 10
+    np.testing.assert_array_equal(out.arrays["proprio"][:40], base_arrays["proprio"])
+    rec_ids = out.arrays["task_id"][40:]
+    assert rec_ids.min() == n_base and rec_ids.max() == n_base + 9  # offset past the base's tasks
+    assert out.arrays["episode"][40:].min() > base_arrays["episode"].max()
+    dc = out.manifest["data_config"]
+    _, _, params = ckpt.load_policy(policy)
+    assert dc["corpus"] == "recovery" and dc["takeover"] == [0.1, 0.5]
+    assert dc["policy_checksum"] == ckpt.checksum(params) and dc["recovery_samples"] == 30
+    assert dc["base"]["data_config"] == base_manifest["data_config"]

@@ -96,23 +96,98 @@ def episode_steps(cfg: DataConfig, task: TaskSpec) -> int:
     return cfg.long_episode_steps if task.max_steps > 300 else cfg.episode_steps
 
 
-def _rollout_fn(env: Env, steps: int, noise: float):
-    def rollout(task, rng):
-        k_reset, k_noise = jax.random.split(rng)
-        state = env.reset(task, k_reset)
+@dataclasses.dataclass(frozen=True)
+class Takeover:
+    """A trained policy drives each episode's first `k` control steps, `k ~ U[lo, hi]` drawn per
+    episode; then the expert takes over from wherever the policy left the scene (recovery demos,
+    DAgger-style: the expert is a pure function of the state, so it can start anywhere).
 
-        def body(s, key):
+    Only the expert's part of an episode is recorded, and only when the expert then completes the
+    task after step `k` (an episode the policy finished itself teaches nothing new).
+
+    Fields:
+      graphdef, params: the policy (`policies.checkpoint.load_policy`); `model.apply_chunk`.
+      tokens: i32[num_tasks, L] each task's instruction as the policy reads it
+        (`tokenize_batch(texts, config.vocab_size, config.max_tokens)`).
+      lo, hi: takeover step range (inclusive), 0 <= lo <= hi < episode steps.
+      replan: actions of each chunk the policy executes before it is queried again.
+    """
+
+    graphdef: object
+    params: object
+    tokens: np.ndarray
+    lo: int
+    hi: int
+    replan: int = 4
+
+
+def _rollout_fn(env: Env, steps: int, noise: float, takeover: Takeover | None = None):
+    if takeover is None:
+
+        def rollout(task, rng):
+            k_reset, k_noise = jax.random.split(rng)
+            state = env.reset(task, k_reset)
+
+            def body(s, key):
+                obs = env.observe(s)
+                clean = expert_action(env, s, 0)
+                eps = noise * jax.random.normal(key, (7,))
+                eps = eps.at[3:].set(0.0)  # translation only: the gripper command stays clean
+                s2 = env.step(s, jnp.clip(clean + eps, -1.0, 1.0))
+                return s2, (obs, clean, s.done)
+
+            final, (obs, act, done_before) = jax.lax.scan(
+                body, state, jax.random.split(k_noise, steps)
+            )
+            return final.metrics, obs, act, done_before
+
+        return jax.jit(jax.vmap(rollout))
+
+    from mjx_cf.policies import model as model_lib
+
+    to = takeover
+    if not 0 <= to.lo <= to.hi < steps:
+        raise ValueError(
+            f"takeover steps [{to.lo}, {to.hi}] must lie in [0, {steps - 1}] (episode of {steps} "
+            "steps); lower the takeover range or raise the episode length"
+        )
+
+    def policy_chunk(params, s, tokens, key):
+        obs = jax.tree.map(lambda x: x[None], env.observe(s))
+        return model_lib.apply_chunk(to.graphdef, params, obs, tokens[None], key)[0]
+
+    def rollout_taken(params, task, rng, tokens):
+        k_reset, k_noise = jax.random.split(rng)
+        k_switch, k_policy = jax.random.split(jax.random.fold_in(rng, 1))
+        k = jax.random.randint(k_switch, (), to.lo, to.hi + 1)
+        state = env.reset(task, k_reset)
+        shape = jax.eval_shape(policy_chunk, params, state, tokens, k_policy).shape
+
+        def body(carry, x):
+            s, chunk = carry
+            t, key = x
+            # the predicate depends on the step alone: under vmap one fused policy call per query
+            ask = (t % to.replan == 0) & (t <= to.hi)
+            chunk = jax.lax.cond(
+                ask,
+                lambda: policy_chunk(params, s, tokens, jax.random.fold_in(k_policy, t)),
+                lambda: chunk,
+            )
             obs = env.observe(s)
             clean = expert_action(env, s, 0)
             eps = noise * jax.random.normal(key, (7,))
-            eps = eps.at[3:].set(0.0)  # translation only: the gripper command stays clean
-            s2 = env.step(s, jnp.clip(clean + eps, -1.0, 1.0))
-            return s2, (obs, clean, s.done)
+            eps = eps.at[3:].set(0.0)
+            a = jnp.where(t < k, chunk[t % to.replan], jnp.clip(clean + eps, -1.0, 1.0))
+            return (env.step(s, a), chunk), (obs, clean, s.done)
 
-        final, (obs, act, done_before) = jax.lax.scan(body, state, jax.random.split(k_noise, steps))
-        return final.metrics, obs, act, done_before
+        xs = (jnp.arange(steps), jax.random.split(k_noise, steps))
+        (final, _), (obs, act, done_before) = jax.lax.scan(
+            body, (state, jnp.zeros(shape, jnp.float32)), xs
+        )
+        return final.metrics, obs, act, done_before, k
 
-    return jax.jit(jax.vmap(rollout))
+    batched = jax.jit(jax.vmap(rollout_taken, in_axes=(None, 0, 0, 0)))
+    return batched
 
 
 def generate(
@@ -124,6 +199,7 @@ def generate(
     stream: int = 0,
     progress=None,
     steps: int | None = None,
+    takeover: Takeover | None = None,
 ) -> dict[str, np.ndarray]:
     """Runs the expert batched on one bucket and returns training arrays (successful episodes).
 
@@ -135,6 +211,8 @@ def generate(
       stream: distinguishes corpora so their seeds never coincide.
       progress: optional callable(done, total).
       steps: episode length (default `cfg.episode_steps`).
+      takeover: a policy that drives each episode's first steps (`Takeover`: recovery demos from
+        the states the policy reaches; only the expert's part is recorded).
 
     Returns:
       dict of arrays in the `policies.dataset` format plus `success` per episode counts.
@@ -148,7 +226,11 @@ def generate(
     tokens = tokenize_batch([t.instruction for t in tasks])
     env = Env(scene)
     steps = steps or cfg.episode_steps
-    fn = _rollout_fn(env, steps, cfg.action_noise)
+    fn = _rollout_fn(env, steps, cfg.action_noise, takeover)
+    if takeover is not None and len(takeover.tokens) != len(tasks):
+        raise ValueError(
+            f"the takeover policy's tokens cover {len(takeover.tokens)} tasks, not {len(tasks)}"
+        )
     task_idx = np.concatenate([np.full(n, i, np.int32) for i, n in enumerate(demos_per_task)])
     episode = np.concatenate([np.arange(n, dtype=np.int32) for n in demos_per_task])
     base = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), stream)
@@ -178,24 +260,33 @@ def generate(
         )
         idx = jnp.asarray(ti)
         batch_task = jax.tree.map(lambda x, idx=idx: x[idx], stacked)
-        metrics, obs, act, done_before = jax.device_get(fn(batch_task, rngs))
+        if takeover is None:
+            metrics, obs, act, done_before = jax.device_get(fn(batch_task, rngs))
+            start_step = np.zeros(len(sel_p), np.int64)
+        else:
+            pol_tokens = jnp.asarray(takeover.tokens)[idx]
+            metrics, obs, act, done_before, start_step = jax.device_get(
+                fn(takeover.params, batch_task, rngs, pol_tokens)
+            )
         for j in range(len(sel)):
-            if not metrics.faithful_success[j]:
+            k0 = int(start_step[j])
+            if not metrics.faithful_success[j] or int(metrics.faithful_success_step[j]) < k0:
                 continue
             t_end = min(int(metrics.faithful_success_step[j]) + cfg.tail_steps, steps)
             a = act[j, :t_end]
             H = cfg.horizon
-            idx = np.arange(t_end)[:, None] + np.arange(H)[None, :]
-            amask = idx < t_end
-            chunks = a[np.minimum(idx, t_end - 1)]
-            out["proprio"].append(obs["proprio"][j, :t_end])
-            out["objects"].append(obs["objects"][j, :t_end])
-            out["object_mask"].append(obs["object_mask"][j, :t_end])
-            out["tokens"].append(np.repeat(tokens[ti[j]][None], t_end, axis=0))
+            idx_h = np.arange(k0, t_end)[:, None] + np.arange(H)[None, :]
+            amask = idx_h < t_end
+            chunks = a[np.minimum(idx_h, t_end - 1)]
+            n = t_end - k0
+            out["proprio"].append(obs["proprio"][j, k0:t_end])
+            out["objects"].append(obs["objects"][j, k0:t_end])
+            out["object_mask"].append(obs["object_mask"][j, k0:t_end])
+            out["tokens"].append(np.repeat(tokens[ti[j]][None], n, axis=0))
             out["actions"].append(chunks.astype(np.float32))
             out["action_mask"].append(amask)
-            out["episode"].append(np.full(t_end, ep_counter, np.int32))
-            out["task_id"].append(np.full(t_end, ti[j], np.int32))
+            out["episode"].append(np.full(n, ep_counter, np.int32))
+            out["task_id"].append(np.full(n, ti[j], np.int32))
             kept[ti[j]] += 1
             ep_counter += 1
         if progress is not None:
@@ -316,12 +407,20 @@ def starved_tasks(group: Group, kept: np.ndarray, cfg: DataConfig) -> list[str]:
 
 
 def _generate_groups(
-    groups: Sequence[Group], cfg: DataConfig, stream: int, verbose: bool, cache_dir=None, log=None
+    groups: Sequence[Group],
+    cfg: DataConfig,
+    stream: int,
+    verbose: bool,
+    cache_dir=None,
+    log=None,
+    takeover_of=None,
 ):
     """Expert demos of every group, concatenated (episode and task ids made global).
 
     With `cache_dir`, each group's arrays are saved there when done (atomically) and reused by a
     later call with the same config, so a killed run loses at most the group in flight.
+    `takeover_of(group) -> Takeover` makes them recovery demos (uncached; one device call per
+    group of at most `cfg.batch` episodes, not padded to it).
     """
     from tqdm.auto import tqdm
 
@@ -347,11 +446,14 @@ def _generate_groups(
                 sc_compile.build_scene(g.key),
                 g.tasks,
                 g.demos,
-                cfg,
+                cfg
+                if takeover_of is None
+                else dataclasses.replace(cfg, batch=min(cfg.batch, sum(g.demos))),
                 g.layouts,
                 stream=stream,
                 progress=progress,
                 steps=g.steps,
+                takeover=None if takeover_of is None else takeover_of(g),
             )
             if cached is not None:
                 cached.parent.mkdir(parents=True, exist_ok=True)
@@ -420,8 +522,6 @@ def build_corpus(
     Returns:
       (path, summary dict) — the summary is also stored in the manifest's `data_config`.
     """
-    from mjx_cf.policies.dataset import FORMAT_VERSION, save_dataset
-
     groups = corpus_tasks(cfg, which)
     arrays, tasks, kept = _generate_groups(
         groups, cfg, 0 if which == "pretrain" else 1, verbose, cache_dir, log
@@ -448,26 +548,128 @@ def build_corpus(
             f"the {which} corpus has no successful expert episode; raise episode_steps or check the "
             "expert with `python -m mjx_cf.scenes check`"
         )
-    device = jax.devices()[0]
     summary = {
         "corpus": which,
         "config": dataclasses.asdict(cfg),
         "buckets": sorted({g.key.name for g in groups}),
         "episodes_run": int(sum(sum(g.demos) for g in groups)),
         "episodes_kept": int(kept.sum()),
+    }
+    return _save(out, arrays, tasks, kept, summary, f"mjx_cf.data {which}", cfg.horizon, overwrite)
+
+
+def _save(out, arrays, tasks, kept, summary: dict, created_by: str, horizon: int, overwrite: bool):
+    """Writes a corpus (the summary, with samples and device added, is the manifest's data_config)."""
+    from mjx_cf.policies.dataset import FORMAT_VERSION, save_dataset
+
+    device = jax.devices()[0]
+    summary = {
+        **summary,
         "num_samples": int(len(arrays["episode"])),
         "device": f"{device.platform}:{device.device_kind}",
     }
     manifest = {
         "format_version": FORMAT_VERSION,
         "num_samples": int(len(arrays["episode"])),
-        "horizon": cfg.horizon,
+        "horizon": horizon,
         "data_config": summary,
         "tasks": [
             {"suite": t.suite, "name": t.name, "instruction": t.instruction, "num_episodes": int(k)}
             for t, k in zip(tasks, kept, strict=True)
         ],
-        "created_by": f"mjx_cf.data {which}",
+        "created_by": created_by,
     }
     path = save_dataset(out, arrays, manifest, overwrite=overwrite)
     return path, summary
+
+
+RECOVERY_STREAM = 2  # seeds of recovery episodes: other initial states than the demos' (stream 1)
+
+
+def parse_takeover(text: str) -> tuple[float, float]:
+    """'LO:HI' -> (lo, hi): fractions of each episode's length, 0 <= lo <= hi < 1."""
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise ValueError(
+            f"takeover {text!r} is not LO:HI; give fractions of the episode, e.g. 0.1:0.6"
+        ) from None
+    if not 0 <= lo <= hi < 1:
+        raise ValueError(
+            f"takeover {text!r}: need 0 <= LO <= HI < 1 (fractions of the episode), e.g. 0.1:0.6"
+        )
+    return lo, hi
+
+
+def build_recovery(
+    cfg: DataConfig,
+    policy,
+    out,
+    takeover: tuple[float, float] = (0.1, 0.6),
+    base=None,
+    overwrite: bool = False,
+    verbose: bool = False,
+    log=None,
+):
+    """Recovery demos of the finetuning corpus's tasks, from the states a trained policy reaches.
+
+    Each episode: the policy (a checkpoint, e.g. the finetuned VLA) acts for the first
+    `k ~ U[lo, hi] x episode length` steps, then the expert finishes from there (`Takeover`); the
+    expert's part of the episodes it completes is kept. `lin_demos` sets the episodes per task,
+    seeded apart from the demos (`RECOVERY_STREAM`). With `base` (a corpus directory), the output
+    is that corpus with the recovery demos appended (what one round of DAgger trains on).
+
+    Returns:
+      (path, summary dict).
+    """
+    from mjx_cf.policies import checkpoint as ckpt
+    from mjx_cf.policies.dataset import load_dataset
+
+    lo, hi = takeover
+    if not 0 <= lo <= hi < 1:
+        raise ValueError(f"takeover {takeover}: need 0 <= lo <= hi < 1 (fractions of the episode)")
+    base_ds = load_dataset(base) if base is not None else None  # a bad base fails before any work
+    config, graphdef, params = ckpt.load_policy(policy)
+
+    def takeover_of(g: Group) -> Takeover:
+        texts = [t.instruction for t in g.tasks]
+        tokens = tokenize_batch(texts, config.vocab_size, config.max_tokens)
+        return Takeover(graphdef, params, tokens, int(lo * g.steps), int(hi * g.steps))
+
+    groups = corpus_tasks(dataclasses.replace(cfg, lout_demos=0), "finetune")
+    arrays, tasks, kept = _generate_groups(
+        groups, cfg, RECOVERY_STREAM, verbose, None, log, takeover_of
+    )
+    if not arrays:
+        raise ValueError(
+            "no recovery episode succeeded; lower the takeover range (the expert gets fewer steps "
+            "the later the policy hands over) or raise data.episode_steps"
+        )
+    summary = {
+        "corpus": "recovery",
+        "config": dataclasses.asdict(cfg),
+        "policy": str(policy),
+        "policy_checksum": ckpt.checksum(params),
+        "takeover": [lo, hi],
+        "buckets": sorted({g.key.name for g in groups}),
+        "episodes_run": int(sum(sum(g.demos) for g in groups)),
+        "episodes_kept": int(kept.sum()),
+        "recovery_samples": int(len(arrays["episode"])),
+    }
+    if base_ds is not None:
+        base_tasks = [_ManifestTask(**t) for t in base_ds.manifest["tasks"]]
+        arrays = _concat([base_ds.arrays, arrays], [len(base_tasks), len(tasks)])
+        tasks = base_tasks + list(tasks)
+        kept = np.concatenate([[t.num_episodes for t in base_tasks], kept])
+        summary["base"] = {"path": str(base), "data_config": base_ds.manifest["data_config"]}
+    return _save(out, arrays, tasks, kept, summary, "mjx_cf.data recovery", cfg.horizon, overwrite)
+
+
+@dataclasses.dataclass(frozen=True)
+class _ManifestTask:
+    """A task as a corpus manifest lists it."""
+
+    suite: str
+    name: str
+    instruction: str
+    num_episodes: int
