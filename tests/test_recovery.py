@@ -1,7 +1,7 @@
 """Recovery demos (`demos.Takeover`): a policy drives an episode's first steps, then the expert.
 
-Two rollout programs compile here (the expert alone, and the expert after the bundled VLA), shared
-by the tests through a module-scoped fixture.
+The expert-alone rollout compiles once in a module-scoped fixture; each takeover run compiles
+the expert-after-the-bundled-VLA rollout (two runs), the refusals compile nothing.
 """
 
 from __future__ import annotations
@@ -58,9 +58,11 @@ def test_the_expert_part_starts_where_the_policy_left_the_scene(case):
         first = got["proprio"][mine][0]
         assert not np.array_equal(first, plain["proprio"][theirs][k])
         assert not np.array_equal(first, plain["proprio"][theirs][0])
-        # the labels are still the expert's chunks, masked past the episode end
+        # the labels are still the expert's chunks of one action sequence (each sample's chunk is
+        # the previous one shifted by a step), masked past the episode end
+        acts = got["actions"][mine]
+        np.testing.assert_array_equal(acts[1:, :-1], acts[:-1, 1:])
         assert got["action_mask"][mine][0].all() and not got["action_mask"][mine][-1, 1:].any()
-        assert np.abs(got["actions"][mine]).max() <= 1.0
 
 
 def test_a_takeover_past_the_episode_is_refused(case):

@@ -121,6 +121,14 @@ class Takeover:
     replan: int = 4
 
 
+def _noisy_expert(env: Env, s, key, noise: float):
+    """(clean label, executed action) of the expert at state `s`: DART noise on the translation."""
+    clean = expert_action(env, s, 0)
+    eps = noise * jax.random.normal(key, (7,))
+    eps = eps.at[3:].set(0.0)  # translation only: the gripper command stays clean
+    return clean, jnp.clip(clean + eps, -1.0, 1.0)
+
+
 def _rollout_fn(env: Env, steps: int, noise: float, takeover: Takeover | None = None):
     if takeover is None:
 
@@ -130,11 +138,8 @@ def _rollout_fn(env: Env, steps: int, noise: float, takeover: Takeover | None = 
 
             def body(s, key):
                 obs = env.observe(s)
-                clean = expert_action(env, s, 0)
-                eps = noise * jax.random.normal(key, (7,))
-                eps = eps.at[3:].set(0.0)  # translation only: the gripper command stays clean
-                s2 = env.step(s, jnp.clip(clean + eps, -1.0, 1.0))
-                return s2, (obs, clean, s.done)
+                clean, executed = _noisy_expert(env, s, key, noise)
+                return env.step(s, executed), (obs, clean, s.done)
 
             final, (obs, act, done_before) = jax.lax.scan(
                 body, state, jax.random.split(k_noise, steps)
@@ -156,28 +161,27 @@ def _rollout_fn(env: Env, steps: int, noise: float, takeover: Takeover | None = 
         obs = jax.tree.map(lambda x: x[None], env.observe(s))
         return model_lib.apply_chunk(to.graphdef, params, obs, tokens[None], key)[0]
 
-    def rollout_taken(params, task, rng, tokens):
+    def rollout_taken(params, lo, hi, task, rng, tokens):
         k_reset, k_noise = jax.random.split(rng)
         k_switch, k_policy = jax.random.split(jax.random.fold_in(rng, 1))
-        k = jax.random.randint(k_switch, (), to.lo, to.hi + 1)
+        k = jax.random.randint(k_switch, (), lo, hi + 1)
         state = env.reset(task, k_reset)
         shape = jax.eval_shape(policy_chunk, params, state, tokens, k_policy).shape
 
         def body(carry, x):
             s, chunk = carry
             t, key = x
-            # the predicate depends on the step alone: under vmap one fused policy call per query
-            ask = (t % to.replan == 0) & (t <= to.hi)
+            # the predicate depends on the step (and the unbatched range) alone: under vmap one fused
+            # policy call per query
+            ask = (t % to.replan == 0) & (t <= hi)
             chunk = jax.lax.cond(
                 ask,
                 lambda: policy_chunk(params, s, tokens, jax.random.fold_in(k_policy, t)),
                 lambda: chunk,
             )
             obs = env.observe(s)
-            clean = expert_action(env, s, 0)
-            eps = noise * jax.random.normal(key, (7,))
-            eps = eps.at[3:].set(0.0)
-            a = jnp.where(t < k, chunk[t % to.replan], jnp.clip(clean + eps, -1.0, 1.0))
+            clean, executed = _noisy_expert(env, s, key, noise)
+            a = jnp.where(t < k, chunk[t % to.replan], executed)
             return (env.step(s, a), chunk), (obs, clean, s.done)
 
         xs = (jnp.arange(steps), jax.random.split(k_noise, steps))
@@ -186,8 +190,9 @@ def _rollout_fn(env: Env, steps: int, noise: float, takeover: Takeover | None = 
         )
         return final.metrics, obs, act, done_before, k
 
-    batched = jax.jit(jax.vmap(rollout_taken, in_axes=(None, 0, 0, 0)))
-    return batched
+    # the policy's weights and the takeover range are traced arguments (a new range or checkpoint
+    # does not recompile); task, rng and tokens are per episode
+    return jax.jit(jax.vmap(rollout_taken, in_axes=(None, None, None, 0, 0, 0)))
 
 
 def generate(
@@ -266,7 +271,7 @@ def generate(
         else:
             pol_tokens = jnp.asarray(takeover.tokens)[idx]
             metrics, obs, act, done_before, start_step = jax.device_get(
-                fn(takeover.params, batch_task, rngs, pol_tokens)
+                fn(takeover.params, takeover.lo, takeover.hi, batch_task, rngs, pol_tokens)
             )
         for j in range(len(sel)):
             k0 = int(start_step[j])
