@@ -11,7 +11,7 @@ The recipe (the paper's, at toy scale), each stage a library call:
    ``vla_dropout`` (R2: finetune with random language dropout), and from ``vla``
    ``va_lora`` (R4: LoRA adapters on the VLA with language dropped, merged);
 3. export each (EMA weights + config only) to ``<work>/export/<name>_<head>`` and, with
-   ``--export``, into the package (``mjx_cf/checkpoints``).
+   ``--export``, into the package (``mjx_cf/checkpoints``, weights stored in ``export_dtype``).
 
 Every stage is skipped when its output exists (re-running continues a killed pipeline); demos are
 cached per (bucket, episode length) group. With ``--jobs N`` the demo groups, then the heads, run
@@ -25,7 +25,6 @@ import argparse
 import dataclasses
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -78,6 +77,11 @@ class BundleConfig:
     num_layers: int = 0
     max_tokens: int = 0
     heads: tuple[str, ...] = ("l1", "flow")
+    # the dtype the package's copies (``--export``) store their weights in; they load as float32.
+    # float16 halves the bundle (the runs and ``<work>/export`` keep float32); its rounding changes
+    # a contact-rich rollout as another CPU's does (docs/USAGE.md). Bundles before 2026-12-18:
+    # float32
+    export_dtype: str = "float16"
     data: demos.DataConfig = demos.DataConfig()
 
     def __post_init__(self):
@@ -91,6 +95,10 @@ class BundleConfig:
                     f"got {v!r}"
                 )
         self.model_config()  # a width the heads do not divide fails here, before any demos
+        if self.export_dtype not in ckpt.STORED_DTYPES:
+            raise ConfigError(
+                f"export_dtype must be one of {list(ckpt.STORED_DTYPES)}, got {self.export_dtype!r}"
+            )
         if not 0.0 <= self.pretrain_language_dropout < 1.0:
             raise ConfigError(
                 "pretrain_language_dropout is the share of null instructions in pretraining and "
@@ -287,6 +295,7 @@ _LATER_FIELDS = {
     "d_model": 0,
     "num_layers": 0,
     "max_tokens": 0,
+    "export_dtype": "float32",
 }
 
 
@@ -312,10 +321,12 @@ def check_work_dir(cfg: BundleConfig, work: Path) -> None:
     """Records the recipe in ``work`` on first use; raises ConfigError when ``work`` was made with
     a different one (its finished stages would be reused as if they were this recipe's).
 
-    ``heads`` is not compared: each head's stages have their own run dirs.
+    ``heads`` is not compared (each head's stages have their own run dirs), nor ``export_dtype``
+    (it applies to the package's copies only).
     """
     current = config_record(cfg)
     current.pop("heads")
+    current.pop("export_dtype", None)
     path = work / WORK_CONFIG
     if not path.exists():
         path.write_text(json.dumps(current, indent=2))
@@ -449,20 +460,19 @@ def run(
             exported[f"{name}_{head}"] = dst
         print(f"[bundle] head {head}: trained and exported", flush=True)
     if export:
-        CHECKPOINT_DIR.mkdir(parents=True, exist_ok=True)
-        for name, src in exported.items():
-            if name.startswith("pre_"):
-                continue  # the pretrained base is not needed at evaluation time
-            dst = CHECKPOINT_DIR / name
-            if dst.exists():
-                shutil.rmtree(dst)
-            shutil.copytree(src, dst)
-        meta = {
-            "bundle_config": config_record(cfg),
-            "device": str(jax.devices()[0].device_kind),
-        }
-        (CHECKPOINT_DIR / "BUNDLE.json").write_text(json.dumps(meta, indent=2, default=str))
+        install(cfg, exported)
     return exported
+
+
+def install(cfg: BundleConfig, exported: dict[str, Path], dest: Path = CHECKPOINT_DIR) -> None:
+    """Writes the exported policies (but the pretrained bases) into ``dest`` in
+    ``cfg.export_dtype``, with ``BUNDLE.json`` recording the recipe."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name, src in exported.items():
+        if not name.startswith("pre_"):  # the pretrained base is not needed at evaluation time
+            ckpt.export_policy(src, dest / name, dtype=cfg.export_dtype, overwrite=True)
+    meta = {"bundle_config": config_record(cfg), "device": str(jax.devices()[0].device_kind)}
+    (dest / "BUNDLE.json").write_text(json.dumps(meta, indent=2, default=str))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -119,7 +119,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     wall = time.time() - t0
     records = store.read_records()
-    config = dict(sweep.config(), command=metrics_io.command_line("mjx_cf.sweep", argv))
+    config = dict(
+        sweep.config(),
+        command=metrics_io.command_line("mjx_cf.sweep", argv),
+        checkpoints=sweep_lib.checkpoints_of((u.cond, u.uncond) for u in units),
+    )
     rep = report_lib.write_report(
         records, sweep.out, config=config, seeds={"base_seed": sweep.seed, "trials": sweep.trials},
         device=device,

@@ -20,6 +20,10 @@ def test_a_work_dir_keeps_its_recipe(tmp_path):
     assert (tmp_path / bundle.WORK_CONFIG).exists()
     bundle.check_work_dir(TINY, tmp_path)  # same recipe: continue
     bundle.check_work_dir(dataclasses.replace(TINY, heads=("l1",)), tmp_path)  # one head's worker
+    # the package copies' dtype is not the runs': a float32 install reuses the same work dir
+    bundle.check_work_dir(dataclasses.replace(TINY, export_dtype="float32"), tmp_path)
+    with pytest.raises(ConfigError, match="export_dtype must be one of .*'int8'"):
+        dataclasses.replace(TINY, export_dtype="int8")
     other = dataclasses.replace(TINY, finetune_steps=TINY.finetune_steps + 1)
     with pytest.raises(ConfigError, match="finetune_steps") as e:
         bundle.check_work_dir(other, tmp_path)

@@ -42,6 +42,22 @@ def test_run_dirs_follow_the_resolved_config_not_the_override_text(monkeypatch):
     assert after[1].cfg.pretrain_language_dropout == 0.1
 
 
+def test_a_committed_study_still_resolves_to_its_runs():
+    """Every point of a committed knob study reads back as its stored config and run key (fields
+    added later, such as the bundle's export dtype, stay out of both), so rerunning its command
+    continues it instead of retraining."""
+    study = (
+        Path(__file__).resolve().parent.parent / "docs/results/recovery_demos_seed101_2026-12-18"
+    )
+    stored = json.loads((study / "knobs.json").read_text())
+    labels = [k for k in stored["points"] if k != "preset"]
+    points = knobs.make_points("cpu_all_default", labels, [])
+    for point in points:
+        entry = stored["points"][point.label]
+        assert point.record == entry["bundle_config"], point.label
+        assert entry["trials"] == f"trials/{point.slug}.csv", point.label
+
+
 @pytest.fixture
 def stub_training(tmp_path, monkeypatch):
     """Stubs the corpora, training and export; yields the run names trained, in order."""

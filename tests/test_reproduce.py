@@ -14,6 +14,7 @@ import csv
 import json
 import math
 import re
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -126,6 +127,9 @@ def test_tiny_preset_end_to_end(tiny):
     _check_report(out)
     results = json.loads((out / "results.json").read_text())
     assert results["config"]["preset"]["name"] == "tiny"
+    # every bundled checkpoint it evaluated, with the checksum its weights were saved with
+    assert {Path(p).name for p in results["weights"]} >= {"vla_l1", "va_l1"}
+    assert all(len(w["checksum"]) == 8 for w in results["weights"].values())
     assert results["omega_selected"]["l1"] in PRESETS["tiny"].omega_grid
 
 

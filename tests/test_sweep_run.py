@@ -11,6 +11,8 @@ import shlex
 import pytest
 
 from mjx_cf import sweep, sweep_args
+from mjx_cf.evaluate import sweep as sweep_lib
+from mjx_cf.policies import checkpoint as ckpt
 
 ARGS = [
     "--suite", "libero_cf_spatial", "--trials", "1", "--guidance", "none", "tf", "--omega", "0,2",
@@ -61,6 +63,17 @@ def test_sweep_end_to_end(uninterrupted, capsys):
         "--out",
         str(uninterrupted),
     ]
+    # and the weights it ran: the bundled VLA (tf uses it for both branches), as stored
+    weights = json.loads((uninterrupted / "results.json").read_text())["config"]["checkpoints"]
+    vla = str(sweep_lib.CHECKPOINT_DIR / "vla_l1")
+    assert list(weights) == [vla]
+    _, step, meta = ckpt.read_metadata(vla)
+    bundled = json.loads((sweep_lib.CHECKPOINT_DIR / "BUNDLE.json").read_text())
+    assert weights[vla] == {
+        "step": step,
+        "stored_dtype": bundled["bundle_config"].get("export_dtype", "float32"),
+        "checksum": meta["checksums"]["policy"],
+    }
 
 
 def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeypatch, capsys):

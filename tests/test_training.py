@@ -130,6 +130,46 @@ def test_export_policy_round_trip(vla_run, tmp_path):
         ckpt.load_policy(out, use_ema=False)
 
 
+def _size(path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def test_a_float16_export_stores_half_and_loads_the_rounded_weights_as_float32(vla_run, tmp_path):
+    full = ckpt.export_policy(vla_run.run_dir, tmp_path / "fp32")
+    half = ckpt.export_policy(vla_run.run_dir, tmp_path / "fp16", dtype="float16")
+    _, _, params = ckpt.load_policy(half)
+    rounded = jax.tree.map(lambda x: x.astype(jnp.float16).astype(jnp.float32), vla_run.params)
+    assert _equal_trees(params, rounded)
+    assert not _equal_trees(params, vla_run.params)
+    assert {str(x.dtype) for x in jax.tree.leaves(params)} == {"float32"}
+    assert _size(half) < 0.6 * _size(full)
+    with pytest.raises(ckpt.CheckpointError, match="dtype 'float8'.*float16"):
+        ckpt.export_policy(vla_run.run_dir, tmp_path / "fp8", dtype="float8")
+    assert not (tmp_path / "fp8").exists()
+    # the stored dtype is checked like every shape: arrays that are not what the metadata says fail
+    meta_file = next(half.glob("checkpoints/*/metadata/metadata"))
+    meta = json.loads(meta_file.read_text())
+    del meta["stored_dtype"]
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(ckpt.CheckpointError, match="expected .* float32, found .* float16"):
+        ckpt.load_policy(half)
+
+
+def test_the_bundle_installs_its_policies_in_the_export_dtype(vla_run, tmp_path):
+    from mjx_cf import bundle
+
+    full = ckpt.export_policy(vla_run.run_dir, tmp_path / "fp32")
+    cfg = bundle.PRESETS["tiny"]
+    assert cfg.export_dtype == "float16"
+    bundle.install(cfg, {"pre_l1": full, "vla_l1": full}, dest=tmp_path / "pkg")
+    assert sorted(p.name for p in (tmp_path / "pkg").iterdir()) == ["BUNDLE.json", "vla_l1"]
+    _, _, params = ckpt.load_policy(tmp_path / "pkg" / "vla_l1")
+    rounded = jax.tree.map(lambda x: x.astype(jnp.float16).astype(jnp.float32), vla_run.params)
+    assert _equal_trees(params, rounded)
+    record = json.loads((tmp_path / "pkg" / "BUNDLE.json").read_text())["bundle_config"]
+    assert record["export_dtype"] == "float16"
+
+
 @pytest.mark.filterwarnings(
     "ignore::pytest.PytestUnraisableExceptionWarning"
 )  # orbax, after a read error

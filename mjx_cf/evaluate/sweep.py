@@ -62,6 +62,9 @@ class LoadedPolicy:
     config: model_lib.ModelConfig
     graphdef: object
     params: object
+    # what identifies the weights in a results file: step, stored dtype, the checksum recorded
+    # when they were saved
+    identity: dict = dataclasses.field(default_factory=dict)
 
 
 @functools.cache
@@ -71,9 +74,20 @@ def _load(path: str) -> LoadedPolicy:
         raise PolicyLoadError(f"checkpoint {path} does not exist")
     try:
         config, graphdef, params = ckpt.load_policy(p)
+        _, step, meta = ckpt.read_metadata(p)
     except ckpt.CheckpointError as e:
         raise PolicyLoadError(f"checkpoint {path}: {e}") from None
-    return LoadedPolicy(p.name, str(p), config, graphdef, params)
+    identity = {
+        "step": step,
+        "stored_dtype": meta.get("stored_dtype", "float32"),
+        "checksum": meta.get("checksums", {}).get("policy"),
+    }
+    return LoadedPolicy(p.name, str(p), config, graphdef, params, identity)
+
+
+def checkpoints_of(pairs) -> dict[str, dict]:
+    """Each checkpoint of some (cond, uncond or None) pairs, by path, with its identity."""
+    return {p.path: p.identity for pair in pairs for p in pair if p is not None}
 
 
 def bundled_path(role: str, head: str) -> str:

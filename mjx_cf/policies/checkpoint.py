@@ -10,6 +10,7 @@ A run directory holds::
         train/                  {"step", "opt_state"} (+ {"lora", "ema_lora", "base"} for LoRA);
                                 absent in an exported policy
         metadata/               JSON: {"format_version", "run": RunConfig, "data", "init", "step"}
+                                (+ "stored_dtype" in an exported policy stored at lower precision)
 
 Restores go against an abstract target rebuilt from the stored config; every array's path,
 shape and dtype is checked first (orbax itself would silently accept a wrong shape), so a
@@ -40,6 +41,8 @@ CHECKPOINT_DIR = "checkpoints"
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
 ITEMS = ("policy", "train", "metadata")
+# dtypes an exported policy may store its floating-point weights in; they load as float32
+STORED_DTYPES = ("float32", "float16", "bfloat16")
 
 
 class CheckpointError(RuntimeError):
@@ -275,9 +278,24 @@ def load_policy(
             + ("; exported policies keep only EMA weights (use_ema=True)" if not use_ema else "")
         )
     pure = model_lib.to_pure_dict(abstract)
-    target = {k: pure for k in (stored if isinstance(stored, dict) else [key])}
+    stored_dtype = metadata.get("stored_dtype", "float32")
+    if stored_dtype not in STORED_DTYPES:
+        raise CheckpointError(
+            f"checkpoint {root / str(step)} records stored_dtype {stored_dtype!r}; this code reads "
+            f"{list(STORED_DTYPES)}"
+        )
+    as_stored = jax.tree.map(lambda a: _cast_spec(a, stored_dtype), pure)
+    target = {k: as_stored for k in (stored if isinstance(stored, dict) else [key])}
     restored = restore_items(root, step, {"policy": target})["policy"][key]
+    restored = jax.tree.map(lambda x, a: x.astype(a.dtype), restored, pure)
     return model_config, graphdef, model_lib.to_state(model_config, restored)
+
+
+def _cast_spec(spec: jax.ShapeDtypeStruct, dtype: str) -> jax.ShapeDtypeStruct:
+    """``spec`` with ``dtype`` if it is a floating-point array (integer leaves keep theirs)."""
+    if not np.issubdtype(spec.dtype, np.floating):
+        return spec
+    return jax.ShapeDtypeStruct(spec.shape, jax.numpy.dtype(dtype))
 
 
 def export_policy(
@@ -286,21 +304,37 @@ def export_policy(
     *,
     step: int | None = None,
     overwrite: bool = False,
+    dtype: str = "float32",
 ) -> Path:
     """Writes a small policy-only checkpoint (EMA weights + metadata, no optimizer state).
 
+    Args:
+      dtype: the dtype its floating-point weights are stored in (`STORED_DTYPES`): ``float16``
+        halves the size; the weights load as float32 (rounded to float16's 11-bit mantissa).
+
     The result loads with ``load_policy(dst)`` and is what ``mjx_cf/checkpoints/`` ships.
     """
+    if dtype not in STORED_DTYPES:
+        raise CheckpointError(
+            f"cannot export in dtype {dtype!r}: choose one of {list(STORED_DTYPES)}"
+        )
     root, step, metadata = read_metadata(src, step)
     _, _, params = load_policy(src, step=step)
+    pure = jax.tree.map(
+        lambda x: x.astype(dtype) if np.issubdtype(x.dtype, np.floating) else x,
+        model_lib.to_pure_dict(params),
+    )
     dst = Path(dst)
     if dst.exists():
         if not overwrite:
             raise CheckpointError(f"{dst} exists; pass overwrite=True to replace it")
         shutil.rmtree(dst)
     metadata = dict(metadata, exported_from=str(root / str(step)))
+    metadata.pop("stored_dtype", None)
+    if dtype != "float32":
+        metadata["stored_dtype"] = dtype
     manager = make_manager(dst / CHECKPOINT_DIR, max_to_keep=1)
-    save_items(manager, step, {"policy": {"ema_params": model_lib.to_pure_dict(params)}}, metadata)
+    save_items(manager, step, {"policy": {"ema_params": pure}}, metadata)
     manager.close()
     (dst / CONFIG_FILE).write_text(json.dumps(metadata, indent=2, sort_keys=True))
     return dst

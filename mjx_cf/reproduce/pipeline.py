@@ -184,6 +184,7 @@ def reproduce(
     )
     meta = {
         "checkpoints": config["checkpoints"],
+        "weights": sweep_lib.checkpoints_of(policies.values()),
         "device": device["summary"],
         "device_info": device,
         "devices": execute.devices_seen(stores),

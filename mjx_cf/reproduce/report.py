@@ -278,6 +278,7 @@ def write(
             "num_invalid": m.num_invalid,
             "wall_s": meta["wall_s"],
             "command": meta["command"],
+            "weights": meta.get("weights", {}),
         },
     )
     text = markdown(m, secs, verdicts, meta, out)
