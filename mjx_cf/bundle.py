@@ -11,7 +11,7 @@ The recipe (the paper's, at toy scale), each stage a library call:
    ``vla_dropout`` (R2: finetune with random language dropout), and from ``vla``
    ``va_lora`` (R4: LoRA adapters on the VLA with language dropped, merged);
 3. export each (EMA weights + config only) to ``<work>/export/<name>_<head>`` and, with
-   ``--export``, into the package (``mjx_cf/checkpoints``, weights stored in ``export_dtype``).
+   ``--export``, into the package (``mjx_cf/checkpoints``, weights stored in ``--export-dtype``).
 
 Every stage is skipped when its output exists (re-running continues a killed pipeline); demos are
 cached per (bucket, episode length) group. With ``--jobs N`` the demo groups, then the heads, run
@@ -40,6 +40,11 @@ from mjx_cf.policies import config as config_lib
 from mjx_cf.policies import training
 from mjx_cf.policies.config import ConfigError
 
+# what the package's copies store their weights in (`--export-dtype`): float16 halves the bundle;
+# they load as float32, and its rounding changes a contact-rich rollout as another CPU's last bits
+# do (docs/USAGE.md). It is the install step's, not the recipe's: runs and <work>/export keep
+# float32. Bundles before 2026-12-18 (evening): float32
+EXPORT_DTYPE = "float16"
 # recipe fields that set the first stage's ModelConfig field of the same name (0 = the preset's)
 MODEL_KNOBS = ("d_model", "num_layers", "max_tokens")
 
@@ -77,11 +82,6 @@ class BundleConfig:
     num_layers: int = 0
     max_tokens: int = 0
     heads: tuple[str, ...] = ("l1", "flow")
-    # the dtype the package's copies (``--export``) store their weights in; they load as float32.
-    # float16 halves the bundle (the runs and ``<work>/export`` keep float32); its rounding changes
-    # a contact-rich rollout as another CPU's does (docs/USAGE.md). Bundles before 2026-12-18:
-    # float32
-    export_dtype: str = "float16"
     data: demos.DataConfig = demos.DataConfig()
 
     def __post_init__(self):
@@ -95,10 +95,6 @@ class BundleConfig:
                     f"got {v!r}"
                 )
         self.model_config()  # a width the heads do not divide fails here, before any demos
-        if self.export_dtype not in ckpt.STORED_DTYPES:
-            raise ConfigError(
-                f"export_dtype must be one of {list(ckpt.STORED_DTYPES)}, got {self.export_dtype!r}"
-            )
         if not 0.0 <= self.pretrain_language_dropout < 1.0:
             raise ConfigError(
                 "pretrain_language_dropout is the share of null instructions in pretraining and "
@@ -295,7 +291,6 @@ _LATER_FIELDS = {
     "d_model": 0,
     "num_layers": 0,
     "max_tokens": 0,
-    "export_dtype": "float32",
 }
 
 
@@ -321,12 +316,10 @@ def check_work_dir(cfg: BundleConfig, work: Path) -> None:
     """Records the recipe in ``work`` on first use; raises ConfigError when ``work`` was made with
     a different one (its finished stages would be reused as if they were this recipe's).
 
-    ``heads`` is not compared (each head's stages have their own run dirs), nor ``export_dtype``
-    (it applies to the package's copies only).
+    ``heads`` is not compared: each head's stages have their own run dirs.
     """
     current = config_record(cfg)
     current.pop("heads")
-    current.pop("export_dtype", None)
     path = work / WORK_CONFIG
     if not path.exists():
         path.write_text(json.dumps(current, indent=2))
@@ -375,6 +368,7 @@ def run(
     export: bool = False,
     jobs: int = 1,
     worker_argv: tuple[str, list[str]] | None = None,
+    export_dtype: str = EXPORT_DTYPE,
 ) -> dict[str, Path]:
     """Runs the whole recipe; returns the exported policy dirs by name.
 
@@ -460,18 +454,29 @@ def run(
             exported[f"{name}_{head}"] = dst
         print(f"[bundle] head {head}: trained and exported", flush=True)
     if export:
-        install(cfg, exported)
+        install(cfg, exported, dtype=export_dtype)
     return exported
 
 
-def install(cfg: BundleConfig, exported: dict[str, Path], dest: Path = CHECKPOINT_DIR) -> None:
-    """Writes the exported policies (but the pretrained bases) into ``dest`` in
-    ``cfg.export_dtype``, with ``BUNDLE.json`` recording the recipe."""
+def install(
+    cfg: BundleConfig,
+    exported: dict[str, Path],
+    dest: Path = CHECKPOINT_DIR,
+    dtype: str = EXPORT_DTYPE,
+) -> None:
+    """Writes the exported policies (but the pretrained bases) into ``dest`` with their weights
+    stored in ``dtype``, and ``BUNDLE.json`` recording the recipe and the dtype."""
+    if dtype not in ckpt.STORED_DTYPES:
+        raise ConfigError(f"export dtype must be one of {list(ckpt.STORED_DTYPES)}, got {dtype!r}")
     dest.mkdir(parents=True, exist_ok=True)
     for name, src in exported.items():
         if not name.startswith("pre_"):  # the pretrained base is not needed at evaluation time
-            ckpt.export_policy(src, dest / name, dtype=cfg.export_dtype, overwrite=True)
-    meta = {"bundle_config": config_record(cfg), "device": str(jax.devices()[0].device_kind)}
+            ckpt.export_policy(src, dest / name, dtype=dtype, overwrite=True)
+    meta = {
+        "bundle_config": config_record(cfg),
+        "export_dtype": dtype,
+        "device": str(jax.devices()[0].device_kind),
+    }
     (dest / "BUNDLE.json").write_text(json.dumps(meta, indent=2, default=str))
 
 
@@ -488,6 +493,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument(
         "--export", action="store_true", help="copy the results into mjx_cf/checkpoints"
+    )
+    ap.add_argument(
+        "--export-dtype",
+        default=EXPORT_DTYPE,
+        choices=ckpt.STORED_DTYPES,
+        help="dtype the package's copies store their weights in (default float16: half the size; "
+        "they load as float32, the runs and <work>/export keep float32)",
     )
     ap.add_argument("--jobs", type=int, default=1, help="parallel worker processes (GPU hosts: 4)")
     ap.add_argument("--group", default=None, help=argparse.SUPPRESS)  # worker: CORPUS:K demos only
@@ -510,7 +522,7 @@ def main(argv: list[str] | None = None) -> int:
     worker_argv = (args.preset, list(args.set))
     t0 = time.time()
     try:
-        out = run(cfg, Path(args.work), args.export, args.jobs, worker_argv)
+        out = run(cfg, Path(args.work), args.export, args.jobs, worker_argv, args.export_dtype)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -84,9 +84,7 @@ def make_points(preset: str, point_args: Sequence[str], grid_args: Sequence[str]
                 )
             axes.append([f"{key}={v}" for v in values.split(",")])
         sets += [tuple(c) for c in itertools.product(*axes)]
-    # a study exports its policies at full precision (export_dtype is the package copies'; at
-    # float32 it stays out of the record, so the slugs of studies before it hold)
-    base = dataclasses.replace(bundle.PRESETS[preset], heads=(HEAD,), export_dtype="float32")
+    base = dataclasses.replace(bundle.PRESETS[preset], heads=(HEAD,))
     out, seen = [], set()
     for s in sets:
         if s in seen:

@@ -20,10 +20,6 @@ def test_a_work_dir_keeps_its_recipe(tmp_path):
     assert (tmp_path / bundle.WORK_CONFIG).exists()
     bundle.check_work_dir(TINY, tmp_path)  # same recipe: continue
     bundle.check_work_dir(dataclasses.replace(TINY, heads=("l1",)), tmp_path)  # one head's worker
-    # the package copies' dtype is not the runs': a float32 install reuses the same work dir
-    bundle.check_work_dir(dataclasses.replace(TINY, export_dtype="float32"), tmp_path)
-    with pytest.raises(ConfigError, match="export_dtype must be one of .*'int8'"):
-        dataclasses.replace(TINY, export_dtype="int8")
     other = dataclasses.replace(TINY, finetune_steps=TINY.finetune_steps + 1)
     with pytest.raises(ConfigError, match="finetune_steps") as e:
         bundle.check_work_dir(other, tmp_path)
@@ -181,3 +177,9 @@ def test_model_size_sets_the_first_stage_and_is_recorded_only_when_set(tmp_path,
     ):
         bundle._train_vla(tmp_path, "vla2", tmp_path, wide, tmp_path / "tiny_base", "l1")
     assert not (tmp_path / "runs" / "vla2").exists()
+
+
+def test_a_bad_export_dtype_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ConfigError, match="export dtype must be one of .*'int8'"):
+        bundle.install(TINY, {"vla_l1": tmp_path / "nowhere"}, dest=tmp_path / "pkg", dtype="int8")
+    assert not (tmp_path / "pkg").exists()

@@ -44,7 +44,7 @@ def test_run_dirs_follow_the_resolved_config_not_the_override_text(monkeypatch):
 
 def test_a_committed_study_still_resolves_to_its_runs():
     """Every point of a committed knob study reads back as its stored config and run key (fields
-    added later, such as the bundle's export dtype, stay out of both), so rerunning its command
+    added to the recipe later stay out of both at their defaults), so rerunning its command
     continues it instead of retraining."""
     study = (
         Path(__file__).resolve().parent.parent / "docs/results/recovery_demos_seed101_2026-12-18"

@@ -71,7 +71,7 @@ def test_sweep_end_to_end(uninterrupted, capsys):
     bundled = json.loads((sweep_lib.CHECKPOINT_DIR / "BUNDLE.json").read_text())
     assert weights[vla] == {
         "step": step,
-        "stored_dtype": bundled["bundle_config"].get("export_dtype", "float32"),
+        "stored_dtype": bundled.get("export_dtype", "float32"),
         "checksum": meta["checksums"]["policy"],
     }
 

@@ -134,12 +134,15 @@ def _size(path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
 
 
+def _rounded_to_float16(params):
+    return jax.tree.map(lambda x: x.astype(jnp.float16).astype(jnp.float32), params)
+
+
 def test_a_float16_export_stores_half_and_loads_the_rounded_weights_as_float32(vla_run, tmp_path):
     full = ckpt.export_policy(vla_run.run_dir, tmp_path / "fp32")
     half = ckpt.export_policy(vla_run.run_dir, tmp_path / "fp16", dtype="float16")
     _, _, params = ckpt.load_policy(half)
-    rounded = jax.tree.map(lambda x: x.astype(jnp.float16).astype(jnp.float32), vla_run.params)
-    assert _equal_trees(params, rounded)
+    assert _equal_trees(params, _rounded_to_float16(vla_run.params))
     assert not _equal_trees(params, vla_run.params)
     assert {str(x.dtype) for x in jax.tree.leaves(params)} == {"float32"}
     assert _size(half) < 0.6 * _size(full)
@@ -159,15 +162,13 @@ def test_the_bundle_installs_its_policies_in_the_export_dtype(vla_run, tmp_path)
     from mjx_cf import bundle
 
     full = ckpt.export_policy(vla_run.run_dir, tmp_path / "fp32")
-    cfg = bundle.PRESETS["tiny"]
-    assert cfg.export_dtype == "float16"
-    bundle.install(cfg, {"pre_l1": full, "vla_l1": full}, dest=tmp_path / "pkg")
+    bundle.install(bundle.PRESETS["tiny"], {"pre_l1": full, "vla_l1": full}, dest=tmp_path / "pkg")
     assert sorted(p.name for p in (tmp_path / "pkg").iterdir()) == ["BUNDLE.json", "vla_l1"]
     _, _, params = ckpt.load_policy(tmp_path / "pkg" / "vla_l1")
-    rounded = jax.tree.map(lambda x: x.astype(jnp.float16).astype(jnp.float32), vla_run.params)
-    assert _equal_trees(params, rounded)
-    record = json.loads((tmp_path / "pkg" / "BUNDLE.json").read_text())["bundle_config"]
-    assert record["export_dtype"] == "float16"
+    assert _equal_trees(params, _rounded_to_float16(vla_run.params))  # the default: float16
+    meta = json.loads((tmp_path / "pkg" / "BUNDLE.json").read_text())
+    assert meta["export_dtype"] == "float16"
+    assert meta["bundle_config"] == bundle.config_record(bundle.PRESETS["tiny"])
 
 
 @pytest.mark.filterwarnings(
