@@ -9,9 +9,10 @@ The recipe (the paper's, at toy scale), each stage a library call:
    ``vla`` (finetuned VLA, language on but for a ``finetune_language_dropout`` share),
    ``va`` (R5: same finetune, language dropped),
    ``vla_dropout`` (R2: finetune with random language dropout), and from ``vla``
-   ``va_lora`` (R4: LoRA adapters on the VLA with language dropped, merged);
-3. export each (EMA weights + config only) to ``<work>/export/<name>_<head>`` and, with
-   ``--export``, into the package (``mjx_cf/checkpoints``, weights stored in ``--export-dtype``).
+   ``va_lora`` (R4: LoRA adapters on the VLA with language dropped);
+3. export each (EMA weights + config only; R4 as its adapters over the VLA's export) to
+   ``<work>/export/<name>_<head>`` and, with ``--export``, into the package
+   (``mjx_cf/checkpoints``, weights stored in ``--export-dtype``, R4 as ``--lora-storage``).
 
 Every stage is skipped when its output exists (re-running continues a killed pipeline); demos are
 cached per (bucket, episode length) group. With ``--jobs N`` the demo groups, then the heads, run
@@ -45,6 +46,8 @@ from mjx_cf.policies.config import ConfigError
 # do (docs/USAGE.md). It is the install step's, not the recipe's: runs and <work>/export keep
 # float32. Bundles before 2026-12-18 (evening): float32
 EXPORT_DTYPE = "float16"
+# how the package stores the R4 VAs: their adapters over the installed VLA, or merged weights
+LORA_STORAGE = ("adapters", "merged")
 # recipe fields that set the first stage's ModelConfig field of the same name (0 = the preset's)
 MODEL_KNOBS = ("d_model", "num_layers", "max_tokens")
 
@@ -369,6 +372,7 @@ def run(
     jobs: int = 1,
     worker_argv: tuple[str, list[str]] | None = None,
     export_dtype: str = EXPORT_DTYPE,
+    lora_storage: str = LORA_STORAGE[0],
 ) -> dict[str, Path]:
     """Runs the whole recipe; returns the exported policy dirs by name.
 
@@ -449,13 +453,24 @@ def run(
             ("va_lora", r4),
         ):
             dst = work / "export" / f"{name}_{head}"
-            if not dst.exists():
-                ckpt.export_policy(run_dir, dst)
+            # R4 is stored as its adapters over the VLA's export (what is installed)
+            base = work / "export" / f"vla_{head}" if name == "va_lora" else None
+            if not dst.exists() or (base is not None and not _is_adapter_export(dst)):
+                ckpt.export_policy(run_dir, dst, lora_base=base, overwrite=True)
             exported[f"{name}_{head}"] = dst
         print(f"[bundle] head {head}: trained and exported", flush=True)
     if export:
-        install(cfg, exported, dtype=export_dtype)
+        install(cfg, exported, dtype=export_dtype, lora_storage=lora_storage)
     return exported
+
+
+def _is_adapter_export(path: Path) -> bool:
+    return "lora_base" in ckpt.read_metadata(path)[2]
+
+
+def _lora_base_name(name: str) -> str | None:
+    """The installed VLA an R4 VA's adapters adapt (``va_lora_l1`` -> ``vla_l1``), else None."""
+    return "vla_" + name.removeprefix("va_lora_") if name.startswith("va_lora_") else None
 
 
 def install(
@@ -463,18 +478,37 @@ def install(
     exported: dict[str, Path],
     dest: Path = CHECKPOINT_DIR,
     dtype: str = EXPORT_DTYPE,
+    lora_storage: str = LORA_STORAGE[0],
 ) -> None:
     """Writes the exported policies (but the pretrained bases) into ``dest`` with their weights
-    stored in ``dtype``, and ``BUNDLE.json`` recording the recipe and the dtype."""
+    stored in ``dtype``, and ``BUNDLE.json`` recording the recipe and the storage.
+
+    ``lora_storage="adapters"`` stores each R4 VA as its LoRA adapters over the installed VLA
+    (``va_lora_l1`` over ``vla_l1``: a few percent of its size; it loads as that VLA's weights
+    with the adapters merged); ``"merged"`` stores the merged weights like every other policy.
+    """
     if dtype not in ckpt.STORED_DTYPES:
         raise ConfigError(f"export dtype must be one of {list(ckpt.STORED_DTYPES)}, got {dtype!r}")
+    if lora_storage not in LORA_STORAGE:
+        raise ConfigError(f"lora storage must be one of {list(LORA_STORAGE)}, got {lora_storage!r}")
+    installed = {name for name in exported if not name.startswith("pre_")}
+    bases = {name: _lora_base_name(name) for name in installed}
+    if lora_storage == "adapters":
+        missing = sorted(f"{n} (over {b})" for n, b in bases.items() if b and b not in installed)
+        if missing:
+            raise ConfigError(
+                f"R4 VAs {missing} are stored as adapters over a VLA that is not installed with "
+                "them: install that VLA too, or pass lora_storage='merged'"
+            )
     dest.mkdir(parents=True, exist_ok=True)
-    for name, src in exported.items():
-        if not name.startswith("pre_"):  # the pretrained base is not needed at evaluation time
-            ckpt.export_policy(src, dest / name, dtype=dtype, overwrite=True)
+    # the pretrained base is not needed at evaluation time; the VLAs go before their adapters
+    for name in sorted(installed, key=lambda n: bases[n] is not None):
+        base = dest / bases[name] if bases[name] and lora_storage == "adapters" else None
+        ckpt.export_policy(exported[name], dest / name, dtype=dtype, overwrite=True, lora_base=base)
     meta = {
         "bundle_config": config_record(cfg),
         "export_dtype": dtype,
+        "lora_storage": lora_storage,
         "device": str(jax.devices()[0].device_kind),
     }
     (dest / "BUNDLE.json").write_text(json.dumps(meta, indent=2, default=str))
@@ -501,6 +535,13 @@ def main(argv: list[str] | None = None) -> int:
         help="dtype the package's copies store their weights in (default float16: half the size; "
         "they load as float32, the runs and <work>/export keep float32)",
     )
+    ap.add_argument(
+        "--lora-storage",
+        default=LORA_STORAGE[0],
+        choices=LORA_STORAGE,
+        help="how the package stores the R4 VAs (default adapters: only their LoRA adapters, "
+        "loaded over the installed VLA; merged: full merged weights)",
+    )
     ap.add_argument("--jobs", type=int, default=1, help="parallel worker processes (GPU hosts: 4)")
     ap.add_argument("--group", default=None, help=argparse.SUPPRESS)  # worker: CORPUS:K demos only
     args = ap.parse_args(argv)
@@ -522,7 +563,15 @@ def main(argv: list[str] | None = None) -> int:
     worker_argv = (args.preset, list(args.set))
     t0 = time.time()
     try:
-        out = run(cfg, Path(args.work), args.export, args.jobs, worker_argv, args.export_dtype)
+        out = run(
+            cfg,
+            Path(args.work),
+            args.export,
+            args.jobs,
+            worker_argv,
+            args.export_dtype,
+            args.lora_storage,
+        )
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -124,7 +124,7 @@ def test_every_stage_gets_its_null_share(tmp_path, monkeypatch):
         out.mkdir(parents=True)
 
     monkeypatch.setattr(bundle.training, "train", train)
-    monkeypatch.setattr(bundle.ckpt, "export_policy", lambda src, dst: dst.mkdir(parents=True))
+    monkeypatch.setattr(bundle.ckpt, "export_policy", lambda src, dst, **k: dst.mkdir(parents=True))
     bundle.run(cfg, tmp_path)
     assert seen == {
         "pre_l1": ("vla", []),

@@ -126,6 +126,8 @@ def test_export_policy_round_trip(vla_run, tmp_path):
     _, _, params = ckpt.load_policy(out)
     assert _equal_trees(params, vla_run.params)
     assert not (out / ckpt.CHECKPOINT_DIR / "800" / "train").exists()
+    # its readable copy is the metadata it stores (with this export's checksums, not the run's)
+    assert json.loads((out / ckpt.CONFIG_FILE).read_text()) == ckpt.read_metadata(out)[2]
     with pytest.raises(ckpt.CheckpointError, match="EMA"):
         ckpt.load_policy(out, use_ema=False)
 
@@ -364,6 +366,7 @@ def test_va_lora_from_vla(vla_run, dataset, tmp_path):
     ]
     config = training.make_run_config("tiny", "va_lora", overrides, init=vla_run.run_dir)
     full = training.train(config, dataset, tmp_path / "lora", init=vla_run.run_dir, progress=False)
+    _check_adapter_exports(vla_run, full, tmp_path)
     # the merged VA has exactly the VLA's tree and differs from it
     cfg, graphdef, params = ckpt.load_policy(tmp_path / "lora")
     assert cfg.use_language is False and cfg.lora_rank == 4
@@ -388,9 +391,88 @@ def test_va_lora_from_vla(vla_run, dataset, tmp_path):
     np.testing.assert_array_equal(
         np.asarray(a), np.asarray(apply(vla_run.graphdef, params, obs, null, rng))
     )
+    # its export zeroes the word / stem rows a VA never reads: same outputs, fewer stored bytes
+    exported = ckpt.export_policy(tmp_path / "lora", tmp_path / "lora_export")
+    _, _, pruned = ckpt.load_policy(exported)
+    for name in model_lib.LANGUAGE_TABLES:
+        table, kept = (np.asarray(p[name]["embedding"][...]) for p in (pruned, params))
+        assert not table[1:].any() and kept[1:].any()
+        np.testing.assert_array_equal(table[0], kept[0])
+    rest = {k: v for k, v in pruned.items() if k not in model_lib.LANGUAGE_TABLES}
+    assert _equal_trees(rest, {k: params[k] for k in rest})
+    np.testing.assert_array_equal(
+        np.asarray(a), np.asarray(apply(graphdef, pruned, obs, tokens_b, rng))
+    )
+    np.testing.assert_array_equal(
+        np.asarray(a), np.asarray(apply(vla_run.graphdef, pruned, obs, null, rng))
+    )
+    meta = json.loads((exported / ckpt.CONFIG_FILE).read_text())
+    assert meta["zeroed_unread"] == ["word_embed/embedding[1:]", "stem_embed/embedding[1:]"]
+    vla_export = ckpt.export_policy(vla_run.run_dir, tmp_path / "vla_export")
+    assert "zeroed_unread" not in json.loads((vla_export / ckpt.CONFIG_FILE).read_text())
+    assert _size(exported) < _size(vla_export)
     # LoRA runs resume bit-identically too (adapters, their EMA and the base are checkpointed)
     training.train(
         config, dataset, tmp_path / "lora2", init=vla_run.run_dir, until_step=20, progress=False
     )
     resumed = training.train(None, dataset, tmp_path / "lora2", resume=True, progress=False)
     assert _equal_trees(resumed.params, full.params)
+
+
+def _check_adapter_exports(vla_run, lora, tmp_path):
+    """R4 stored as adapters over an exported VLA loads as that VLA's weights + the adapters."""
+    from mjx_cf import bundle
+    from mjx_cf.policies import lora as lora_lib
+
+    base16 = ckpt.export_policy(vla_run.run_dir, tmp_path / "pkg" / "vla", dtype="float16")
+    out = ckpt.export_policy(lora.run_dir, tmp_path / "pkg" / "va", lora_base=base16)
+    _, _, params = ckpt.load_policy(out)
+    base_weights = _rounded_to_float16(model_lib.to_pure_dict(vla_run.params))
+    expected = lora_lib.merge_lora(base_weights, lora.state.ema_params)
+    assert _equal_trees(model_lib.to_pure_dict(params), expected)
+    merged16 = ckpt.export_policy(lora.run_dir, tmp_path / "merged16", dtype="float16")
+    assert _size(out) < 0.7 * _size(merged16)  # the tiny model: mostly metadata either way
+    assert ckpt.read_metadata(out)[2]["lora_base"]["path"] == "../vla"
+    # the sweep loads it as a prior and names the VLA it stands on among the weights it ran
+    from mjx_cf.evaluate import sweep as sweep_lib
+
+    cond, prior = sweep_lib.policies_for("l1", "va_lora", str(base16), str(out))
+    assert _equal_trees(model_lib.to_pure_dict(prior.params), expected)
+    assert prior.identity["lora_base"]["checksum"] == cond.identity["checksum"]
+    # moved without its base, or over a base that changed since: one message, naming the base
+    shutil.copytree(out, tmp_path / "alone")
+    with pytest.raises(ckpt.CheckpointError, match="its base .* is not there"):
+        ckpt.load_policy(tmp_path / "alone")
+    # adapters over weights they were not trained on are refused before anything is written
+    with pytest.raises(ckpt.CheckpointError, match="trained on other weights"):
+        ckpt.export_policy(lora.run_dir, tmp_path / "wrong", lora_base=merged16)
+    assert not (tmp_path / "wrong").exists()
+    with pytest.raises(ckpt.CheckpointError, match="not a LoRA run"):
+        ckpt.export_policy(vla_run.run_dir, tmp_path / "wrong", lora_base=base16)
+
+    # the bundle: R4 as adapters over the installed VLA (the default) or merged
+    base32 = ckpt.export_policy(vla_run.run_dir, tmp_path / "export" / "vla_l1")
+    ad32 = ckpt.export_policy(lora.run_dir, tmp_path / "export" / "va_lora_l1", lora_base=base32)
+    exported = {"vla_l1": base32, "va_lora_l1": ad32}
+    tiny = bundle.PRESETS["tiny"]
+    with pytest.raises(ConfigError, match="not installed with them"):
+        bundle.install(tiny, {"va_lora_l1": ad32}, dest=tmp_path / "nopkg")
+    assert not (tmp_path / "nopkg").exists()
+    for storage in bundle.LORA_STORAGE:
+        pkg = tmp_path / f"bundle_{storage}"
+        bundle.install(tiny, exported, dest=pkg, lora_storage=storage)
+        _, _, installed = ckpt.load_policy(pkg / "va_lora_l1")
+        meta = ckpt.read_metadata(pkg / "va_lora_l1")[2]
+        if storage == "adapters":
+            assert _equal_trees(model_lib.to_pure_dict(installed), expected)
+            assert meta["lora_base"]["path"] == "../vla_l1"
+        else:  # the merged float32 weights, rounded: how R4 was stored before
+            rounded = _rounded_to_float16(model_lib.to_pure_dict(lora.params))
+            merged, _ = model_lib.zero_unread(lora.config.model, rounded)
+            assert _equal_trees(model_lib.to_pure_dict(installed), merged)
+            assert "lora_base" not in meta
+        assert json.loads((pkg / "BUNDLE.json").read_text())["lora_storage"] == storage
+    # replacing the base after the adapters were installed over it is caught at load
+    ckpt.export_policy(vla_run.run_dir, tmp_path / "bundle_adapters" / "vla_l1", overwrite=True)
+    with pytest.raises(ckpt.CheckpointError, match="has checksum .* exported over"):
+        ckpt.load_policy(tmp_path / "bundle_adapters" / "va_lora_l1")

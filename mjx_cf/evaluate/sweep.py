@@ -82,6 +82,8 @@ def _load(path: str) -> LoadedPolicy:
         "stored_dtype": meta.get("stored_dtype", "float32"),
         "checksum": meta.get("checksums", {}).get("policy"),
     }
+    if "lora_base" in meta:  # adapters over another export: name it too
+        identity["lora_base"] = meta["lora_base"]
     return LoadedPolicy(p.name, str(p), config, graphdef, params, identity)
 
 

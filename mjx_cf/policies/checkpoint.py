@@ -12,6 +12,10 @@ A run directory holds::
         metadata/               JSON: {"format_version", "run": RunConfig, "data", "init", "step"}
                                 (+ "stored_dtype" in an exported policy stored at lower precision)
 
+An exported LoRA VA (R4) may store its adapters only: its ``policy`` item is ``{"ema_lora"}``
+and its metadata's ``lora_base`` names the exported VLA they adapt (a path relative to the
+export, and that checkpoint's checksum); ``load_policy`` loads the base and merges them.
+
 Restores go against an abstract target rebuilt from the stored config; every array's path,
 shape and dtype is checked first (orbax itself would silently accept a wrong shape), so a
 corrupt, truncated or mismatched checkpoint raises ``CheckpointError`` saying what was expected
@@ -33,6 +37,7 @@ import orbax.checkpoint as ocp
 from flax import nnx
 
 from mjx_cf.policies import config as config_lib
+from mjx_cf.policies import lora as lora_lib
 from mjx_cf.policies import model as model_lib
 from mjx_cf.policies.config import ModelConfig, RunConfig
 
@@ -239,8 +244,8 @@ def checksum(tree) -> str:
 
 def save_items(
     manager: ocp.CheckpointManager, step: int, items: dict[str, Any], metadata: dict
-) -> None:
-    """Writes one checkpoint step with per-item checksums in its metadata.
+) -> dict:
+    """Writes one checkpoint step with per-item checksums in its metadata; returns that metadata.
 
     Arrays are copied to host first, so buffers donated by the next train step are safe.
     """
@@ -251,6 +256,7 @@ def save_items(
         step, args=ocp.args.Composite(metadata=ocp.args.JsonSave(metadata), **args), force=True
     )
     manager.wait_until_finished()
+    return metadata
 
 
 def load_policy(
@@ -270,6 +276,8 @@ def load_policy(
     root, step, metadata = read_metadata(path, step)
     model_config = run_config_of(metadata).model
     graphdef, abstract = model_lib.abstract_params(model_config)
+    if "lora_base" in metadata:
+        return model_config, graphdef, _load_adapted(root, step, metadata, abstract, use_ema)
     key = "ema_params" if use_ema else "params"
     stored = stored_tree(root, step, "policy")
     if isinstance(stored, dict) and key not in stored:
@@ -291,6 +299,54 @@ def load_policy(
     return model_config, graphdef, model_lib.to_state(model_config, restored)
 
 
+def _abstract_adapters(config: ModelConfig, pure: dict) -> dict:
+    return jax.eval_shape(
+        lambda p: lora_lib.init_lora(p, config.lora_rank, jax.random.key(0)), pure
+    )
+
+
+def _base_of(root: Path, metadata: dict) -> Path:
+    """The base checkpoint an adapter export names, checked to be the one it was exported over."""
+    record = metadata["lora_base"]
+    base = (root.parent / record["path"]).resolve()
+    where = f"adapter checkpoint {root.parent} (LoRA adapters over {record['path']})"
+    if not base.exists():
+        raise CheckpointError(
+            f"{where}: its base {base} is not there; keep the base VLA's export where it was "
+            "exported beside it (e.g. mjx_cf/checkpoints/vla_l1 beside va_lora_l1), or export "
+            "the VA again without lora_base to store merged weights"
+        )
+    found = read_metadata(base)[2].get("checksums", {}).get("policy")
+    if found != record["checksum"]:
+        raise CheckpointError(
+            f"{where}: the base at {base} has checksum {found}, the adapters were exported over "
+            f"{record['checksum']}; restore that base, or export the VA again over this one"
+        )
+    return base
+
+
+def _load_adapted(root: Path, step: int, metadata: dict, abstract, use_ema: bool) -> nnx.State:
+    if not use_ema:
+        raise CheckpointError(
+            f"checkpoint {root / str(step)} is an adapter export: it keeps only EMA adapters "
+            "(use_ema=True)"
+        )
+    config = run_config_of(metadata).model
+    pure = model_lib.to_pure_dict(abstract)
+    adapters = restore_items(root, step, {"policy": {"ema_lora": _abstract_adapters(config, pure)}})
+    base = _base_of(root, metadata)
+    _, _, base_params = load_policy(base)
+    check_tree(
+        model_lib.to_pure_dict(base_params), pure, f"the base {base} of adapter checkpoint {root}"
+    )
+    merged = lora_lib.merge_lora(
+        model_lib.to_pure_dict(base_params),
+        adapters["policy"]["ema_lora"],
+        metadata["lora_base"]["scale"],
+    )
+    return model_lib.to_state(config, merged)
+
+
 def _cast_spec(spec: jax.ShapeDtypeStruct, dtype: str) -> jax.ShapeDtypeStruct:
     """``spec`` with ``dtype`` if it is a floating-point array (integer leaves keep theirs)."""
     if not np.issubdtype(spec.dtype, np.floating):
@@ -305,12 +361,21 @@ def export_policy(
     step: int | None = None,
     overwrite: bool = False,
     dtype: str = "float32",
+    lora_base: str | os.PathLike | None = None,
 ) -> Path:
     """Writes a small policy-only checkpoint (EMA weights + metadata, no optimizer state).
 
     Args:
       dtype: the dtype its floating-point weights are stored in (`STORED_DTYPES`): ``float16``
         halves the size; the weights load as float32 (rounded to float16's 11-bit mantissa).
+      lora_base: for a LoRA run (``va_lora``, R4): an export of the VLA it adapts; only the EMA
+        adapters are stored (in float32, a few percent of the weights), and the export loads as
+        that base with the adapters merged. The base must hold the run's base weights (up to its
+        stored dtype's rounding) and stay where it is relative to ``dst``.
+
+    Weights the model never reads (a VA's word and stem tables but their padding row:
+    ``model.zero_unread``) are stored as zeros, which compress away; outputs are unchanged, and
+    the metadata's ``zeroed_unread`` names them.
 
     The result loads with ``load_policy(dst)`` and is what ``mjx_cf/checkpoints/`` ships.
     """
@@ -319,25 +384,79 @@ def export_policy(
             f"cannot export in dtype {dtype!r}: choose one of {list(STORED_DTYPES)}"
         )
     root, step, metadata = read_metadata(src, step)
-    _, _, params = load_policy(src, step=step)
-    pure = jax.tree.map(
-        lambda x: x.astype(dtype) if np.issubdtype(x.dtype, np.floating) else x,
-        model_lib.to_pure_dict(params),
-    )
     dst = Path(dst)
+    if lora_base is not None:
+        item, base_record = _adapters_over(root, step, metadata, Path(lora_base), dst)
+        zeroed = []
+    else:
+        model_config, _, params = load_policy(src, step=step)
+        pure, zeroed = model_lib.zero_unread(model_config, model_lib.to_pure_dict(params))
+        pure = jax.tree.map(
+            lambda x: x.astype(dtype) if np.issubdtype(x.dtype, np.floating) else x, pure
+        )
+        item, base_record = {"ema_params": pure}, None
     if dst.exists():
         if not overwrite:
             raise CheckpointError(f"{dst} exists; pass overwrite=True to replace it")
         shutil.rmtree(dst)
-    metadata = dict(metadata, exported_from=str(root / str(step)))
-    metadata.pop("stored_dtype", None)
-    if dtype != "float32":
+    metadata = dict(metadata)  # re-exporting an export keeps the run it came from
+    metadata.setdefault("exported_from", str(root / str(step)))
+    for key in ("stored_dtype", "zeroed_unread", "lora_base"):
+        metadata.pop(key, None)
+    if dtype != "float32" and base_record is None:
         metadata["stored_dtype"] = dtype
+    if zeroed:
+        metadata["zeroed_unread"] = zeroed
+    if base_record is not None:
+        metadata["lora_base"] = base_record
     manager = make_manager(dst / CHECKPOINT_DIR, max_to_keep=1)
-    save_items(manager, step, {"policy": {"ema_params": pure}}, metadata)
+    metadata = save_items(manager, step, {"policy": item}, metadata)
     manager.close()
     (dst / CONFIG_FILE).write_text(json.dumps(metadata, indent=2, sort_keys=True))
     return dst
+
+
+def _adapters_over(root: Path, step: int, metadata: dict, base: Path, dst: Path):
+    """``({"ema_lora": adapters}, lora_base record)`` of a LoRA run or an adapter export,
+    checked to adapt the weights ``base`` holds."""
+    from mjx_cf.policies import training  # training imports this module
+
+    config = run_config_of(metadata)
+    where = root / str(step)
+    if config.model.lora_rank == 0:
+        raise CheckpointError(
+            f"lora_base given, but {where} is not a LoRA run (model.lora_rank=0): export it "
+            "without lora_base"
+        )
+    if "lora_base" in metadata:  # an adapter export: its adapters over its own base
+        pure = model_lib.to_pure_dict(model_lib.abstract_params(config.model)[1])
+        target = {"ema_lora": _abstract_adapters(config.model, pure)}
+        adapters = restore_items(root, step, {"policy": target})["policy"]["ema_lora"]
+        trained_on = model_lib.to_pure_dict(load_policy(_base_of(root, metadata))[2])
+    elif (where / "train").is_dir():
+        state = training.restore_state(root, step, config)
+        adapters, trained_on = state.ema_params, state.base_params
+    else:
+        raise CheckpointError(
+            f"{where} holds no adapters (an export with merged weights); export the LoRA run "
+            "directory written by mjx_cf.train"
+        )
+    base_root, _, base_meta = read_metadata(base)
+    found = model_lib.to_pure_dict(load_policy(base)[2])
+    check_tree(found, trained_on, f"lora_base {base} (the VLA the adapters adapt)")
+    stored = base_meta.get("stored_dtype", "float32")
+    rounded = jax.tree.map(lambda x: x.astype(stored).astype(x.dtype), trained_on)
+    if not all(jax.tree.leaves(jax.tree.map(np.array_equal, rounded, found))):
+        raise CheckpointError(
+            f"the adapters of {where} were trained on other weights than {base}'s (their base: "
+            f"{metadata.get('init')}); pass the export of that run as lora_base"
+        )
+    record = {
+        "path": os.path.relpath(base_root.parent.resolve(), dst.resolve()),
+        "checksum": base_meta["checksums"]["policy"],
+        "scale": 1.0,
+    }
+    return {"ema_lora": jax.device_get(adapters)}, record
 
 
 def prepare_run_dir(run_dir: str | os.PathLike, *, resume: bool, overwrite: bool) -> Path:

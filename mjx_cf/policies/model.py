@@ -233,6 +233,35 @@ def to_state(config: ModelConfig, pure: dict) -> nnx.State:
     return state
 
 
+# weights a language-free model (``use_language=False``) never reads: its tokens are zeroed, so
+# of the word and stem tables only row 0 (the padding id) is looked up
+LANGUAGE_TABLES = ("word_embed", "stem_embed")
+
+
+def zero_unread(config: ModelConfig, pure: dict) -> tuple[dict, list[str]]:
+    """Zeroes the weights that ``config``'s forward pass never reads, for smaller checkpoints.
+
+    A language-free model (a VA: ``use_language=False``) zeroes its tokens, so rows ``1:`` of the
+    word and stem embedding tables are never looked up (and under a VLA's graphdef guidance gives
+    it the null instruction, all id 0); they are zero-filled, which compresses away on save, and
+    every output is unchanged. A language model is returned as it is.
+
+    Args:
+      config: the architecture of ``pure``.
+      pure: params as a pure dict (``to_pure_dict``).
+
+    Returns:
+      ``(params, zeroed)``: the params and the names of the zeroed slices (empty if none).
+    """
+    if config.use_language:
+        return pure, []
+    out = dict(pure)
+    for name in LANGUAGE_TABLES:
+        table = jnp.asarray(pure[name]["embedding"])
+        out[name] = dict(pure[name], embedding=table.at[1:].set(0))
+    return out, [f"{name}/embedding[1:]" for name in LANGUAGE_TABLES]
+
+
 def _check_inputs(config: ModelConfig, obs: Obs, tokens: jax.Array) -> None:
     missing = {"proprio", "objects", "object_mask"} - set(obs)
     if missing:

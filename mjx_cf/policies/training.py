@@ -356,7 +356,8 @@ def _checkpoint_items(state: TrainState) -> dict[str, Any]:
     return {"policy": policy, "train": _train_item(state)}
 
 
-def _restore_state(root: Path, step: int, config: RunConfig) -> TrainState:
+def restore_state(root: Path, step: int, config: RunConfig) -> TrainState:
+    """The full train state of a run's checkpoint step (LoRA runs: adapters, EMA and base)."""
     _, abstract_model = model_lib.abstract_params(config.model)
     abstract = jax.eval_shape(
         lambda p: init_train_state(config, p, jax.random.key(0)),
@@ -441,7 +442,7 @@ def train(
             )
         config, init_path = stored, metadata.get("init")
         graphdef, _ = model_lib.abstract_params(config.model)
-        state = _restore_state(root, step, config)
+        state = restore_state(root, step, config)
         _truncate_metrics(run_dir / ckpt.METRICS_FILE, step)
     else:
         if config is None:
