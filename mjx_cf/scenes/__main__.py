@@ -1,10 +1,10 @@
 """``python -m mjx_cf.scenes``: inspect the LIBERO-CF task registry.
 
 Commands:
-    list [SUITE]   every suite (or one) with its tasks: instruction, faithful and biased
+    list [SUITE ...]  every suite (or those named) with its tasks: instruction, faithful and biased
                    conditions, layout, scene changes and max steps.
     markdown       the task documentation (the contents of docs/TASKS.md).
-    check [SUITE] [--trials N]  run the scripted expert batched on every task; touch parity with C MuJoCo.
+    check [SUITE ...] [--trials N]  run the scripted expert batched on every task; touch parity with C MuJoCo.
 
 An unknown suite prints one line with the closest names and exits with code 2.
 """
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     for cmd in ("list", "check"):
         p = sub.add_parser(cmd)
-        p.add_argument("suite", nargs="?", help="suite name or alias (default: all)")
+        p.add_argument("suite", nargs="*", help="suite names or aliases (default: all)")
         if cmd == "check":
             p.add_argument(
                 "--trials", type=int, default=8, help="seeded trials per task (default 8)"
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         print(registry.render_tasks_markdown(), end="")
         return 0
     try:
-        suites = [registry.resolve_suite(args.suite)] if args.suite else list(registry.SUITES)
+        suites = [registry.resolve_suite(s) for s in args.suite] or list(registry.SUITES)
     except registry.UnknownSuiteError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
