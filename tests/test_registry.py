@@ -505,5 +505,7 @@ def test_cli_list_and_errors(capsys):
     out = capsys.readouterr().out
     assert all(s in out for s in R.list_suites())
     assert cli_main(["list", "cf_long", "libero_10"]) == 0  # several suites, in the order named
-    heads = [ln.split(":")[0] for ln in capsys.readouterr().out.splitlines() if " tasks, max " in ln]
+    heads = [
+        ln.split(":")[0] for ln in capsys.readouterr().out.splitlines() if " tasks, max " in ln
+    ]
     assert heads == ["libero_cf_long", "libero_10"]
