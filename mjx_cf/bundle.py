@@ -379,6 +379,7 @@ def run(
     `jobs > 1` runs the demo groups and then the heads in parallel workers (`worker_argv` =
     (preset, --set overrides): the CLI arguments that rebuild `cfg` in a worker).
     """
+    _check_install_options(export_dtype, lora_storage)  # before hours of work, not after
     work.mkdir(parents=True, exist_ok=True)
     check_work_dir(cfg, work)
     if jobs > 1 and worker_argv is None:
@@ -473,6 +474,13 @@ def _lora_base_name(name: str) -> str | None:
     return "vla_" + name.removeprefix("va_lora_") if name.startswith("va_lora_") else None
 
 
+def _check_install_options(dtype: str, lora_storage: str) -> None:
+    if dtype not in ckpt.STORED_DTYPES:
+        raise ConfigError(f"export dtype must be one of {list(ckpt.STORED_DTYPES)}, got {dtype!r}")
+    if lora_storage not in LORA_STORAGE:
+        raise ConfigError(f"lora storage must be one of {list(LORA_STORAGE)}, got {lora_storage!r}")
+
+
 def install(
     cfg: BundleConfig,
     exported: dict[str, Path],
@@ -487,10 +495,7 @@ def install(
     (``va_lora_l1`` over ``vla_l1``: a few percent of its size; it loads as that VLA's weights
     with the adapters merged); ``"merged"`` stores the merged weights like every other policy.
     """
-    if dtype not in ckpt.STORED_DTYPES:
-        raise ConfigError(f"export dtype must be one of {list(ckpt.STORED_DTYPES)}, got {dtype!r}")
-    if lora_storage not in LORA_STORAGE:
-        raise ConfigError(f"lora storage must be one of {list(LORA_STORAGE)}, got {lora_storage!r}")
+    _check_install_options(dtype, lora_storage)
     installed = {name for name in exported if not name.startswith("pre_")}
     bases = {name: _lora_base_name(name) for name in installed}
     if lora_storage == "adapters":

@@ -183,3 +183,9 @@ def test_a_bad_export_dtype_is_refused_before_anything_is_written(tmp_path):
     with pytest.raises(ConfigError, match="export dtype must be one of .*'int8'"):
         bundle.install(TINY, {"vla_l1": tmp_path / "nowhere"}, dest=tmp_path / "pkg", dtype="int8")
     assert not (tmp_path / "pkg").exists()
+    # the recipe checks its install options before any work, not hours later
+    with pytest.raises(ConfigError, match="lora storage must be one of .*'adapters'.*'zip'"):
+        bundle.run(TINY, tmp_path / "work", export=True, lora_storage="zip")
+    with pytest.raises(ConfigError, match="export dtype must be one of"):
+        bundle.run(TINY, tmp_path / "work", export=True, export_dtype="int8")
+    assert not (tmp_path / "work").exists()
