@@ -135,6 +135,41 @@ def test_every_stage_gets_its_null_share(tmp_path, monkeypatch):
     }
 
 
+def test_r4_exports_are_adapters_and_old_merged_ones_are_exported_again(tmp_path, monkeypatch):
+    cfg = dataclasses.replace(TINY, heads=("l1",))
+
+    def corpus(data, which, out, **k):
+        out.mkdir(parents=True)
+        return None, {"num_samples": 1, "episodes_kept": 1, "episodes_run": 1}
+
+    monkeypatch.setattr(bundle.demos, "build_corpus", corpus)
+    monkeypatch.setattr(bundle.training, "make_run_config", lambda *a, **k: None)
+    monkeypatch.setattr(
+        bundle.training, "train", lambda rc, data, out, **k: out.mkdir(parents=True)
+    )
+    calls = []
+
+    def export(src, dst, **k):
+        calls.append((dst.name, k.get("lora_base")))
+        dst.mkdir(parents=True, exist_ok=True)
+
+    monkeypatch.setattr(bundle.ckpt, "export_policy", export)
+    bundle.run(cfg, tmp_path)
+    base = tmp_path / "export" / "vla_l1"
+    assert dict(calls) == {
+        "pre_l1": None, "vla_l1": None, "va_l1": None, "vla_dropout_l1": None, "va_lora_l1": base
+    }  # fmt: skip
+    # a work dir whose R4 export holds merged weights (made before adapters): only R4 is redone
+    calls.clear()
+    monkeypatch.setattr(bundle, "_is_adapter_export", lambda path: False)
+    bundle.run(cfg, tmp_path)
+    assert calls == [("va_lora_l1", base)]
+    calls.clear()
+    monkeypatch.setattr(bundle, "_is_adapter_export", lambda path: True)
+    bundle.run(cfg, tmp_path)
+    assert calls == []
+
+
 def test_model_size_sets_the_first_stage_and_is_recorded_only_when_set(tmp_path, monkeypatch):
     assert "d_model" not in bundle.config_record(TINY)  # older work dirs still match
     wide = dataclasses.replace(TINY, d_model=48, num_layers=3)

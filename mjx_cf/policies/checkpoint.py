@@ -299,10 +299,13 @@ def load_policy(
     return model_config, graphdef, model_lib.to_state(model_config, restored)
 
 
-def _abstract_adapters(config: ModelConfig, pure: dict) -> dict:
-    return jax.eval_shape(
+def _restore_adapters(root: Path, step: int, config: ModelConfig) -> dict:
+    """The EMA adapters an adapter export stores (shapes checked against ``config``)."""
+    pure = model_lib.to_pure_dict(model_lib.abstract_params(config)[1])
+    target = jax.eval_shape(
         lambda p: lora_lib.init_lora(p, config.lora_rank, jax.random.key(0)), pure
     )
+    return restore_items(root, step, {"policy": {"ema_lora": target}})["policy"]["ema_lora"]
 
 
 def _base_of(root: Path, metadata: dict) -> Path:
@@ -333,7 +336,7 @@ def _load_adapted(root: Path, step: int, metadata: dict, abstract, use_ema: bool
         )
     config = run_config_of(metadata).model
     pure = model_lib.to_pure_dict(abstract)
-    adapters = restore_items(root, step, {"policy": {"ema_lora": _abstract_adapters(config, pure)}})
+    adapters = _restore_adapters(root, step, config)
     base = _base_of(root, metadata)
     _, _, base_params = load_policy(base)
     check_tree(
@@ -341,7 +344,7 @@ def _load_adapted(root: Path, step: int, metadata: dict, abstract, use_ema: bool
     )
     merged = lora_lib.merge_lora(
         model_lib.to_pure_dict(base_params),
-        adapters["policy"]["ema_lora"],
+        adapters,
         metadata["lora_base"]["scale"],
     )
     return model_lib.to_state(config, merged)
@@ -429,9 +432,7 @@ def _adapters_over(root: Path, step: int, metadata: dict, base: Path, dst: Path)
             "without lora_base"
         )
     if "lora_base" in metadata:  # an adapter export: its adapters over its own base
-        pure = model_lib.to_pure_dict(model_lib.abstract_params(config.model)[1])
-        target = {"ema_lora": _abstract_adapters(config.model, pure)}
-        adapters = restore_items(root, step, {"policy": target})["policy"]["ema_lora"]
+        adapters = _restore_adapters(root, step, config.model)
         trained_on = model_lib.to_pure_dict(load_policy(_base_of(root, metadata))[2])
     elif (where / "train").is_dir():
         state = training.restore_state(root, step, config)
