@@ -13,11 +13,12 @@ pending until it holds and, for articulations, until the joint is well past the 
 threshold (a drawer is pushed fully shut).
 
 Primitives:
-  on / in   pick the subject (a solid across its narrow side, a handled object — mug, moka pot,
-            frying pan — by its handle, an open container by its near wall), carry it above the
-            destination (a slot's top or a region; several subjects for one region get separate
-            spots), rotate it to fit a narrow fixture region (a caddy compartment, the rack's
-            cradle, the basket), lower it and release. Regions reached through a side opening (the
+  on / in   pick the subject (a solid across its narrow side — shifted along its long side or
+            turned a little where an open finger would come down on a neighbour —, a handled
+            object — mug, moka pot, frying pan — by its handle, an open container by its near
+            wall), carry it above the destination (a slot's top or a region; several subjects
+            for one region get separate spots), rotate it to fit a narrow fixture region (a caddy
+            compartment, the rack's cradle, the basket), lower it and release. Regions reached through a side opening (the
             microwave) are entered horizontally, the grasped handle pointing out, and left the same
             way.
             A flat object too wide to grasp (the plate) is pushed with closed fingers instead.
@@ -68,6 +69,8 @@ KNOB_YAW_STEP = 0.3  # rad per step while turning
 PULL_STEP = 0.02  # metres per step while pulling / pushing an articulation
 CARRY_SPEED = 0.5  # of the full 5 cm per step: a wall grasp holds a bowl against this acceleration
 OPEN_CMD, CLOSE_CMD = -1.0, 1.0
+GRASP_CLEAR = 0.005  # the open fingers come down at least this far from a neighbour where they can
+GRASP_TILT = 0.12  # rad: a grasp across a solid may turn this much off its sides to get there
 
 
 @dataclasses.dataclass(frozen=True)
@@ -302,15 +305,90 @@ def _grasp_pose(env: Env, state: State, st: _Static, s):
     hp = p + mat @ (root + u * jnp.minimum(0.02, h_len / 2))
     hp = hp.at[2].set(p[2] + h_pos[2])
     yaw_h = jnp.where(along_x, yaw_s + jnp.pi / 2, yaw_s)
-    # solid: across its narrow side, 2.5 cm below the top
+    # solid: across its narrow side, 2.5 cm below the top, shifted / turned a little where a finger
+    # would come down on a neighbour
     narrow_x = size[0] <= size[1]
     z_solid = jnp.maximum(top - jnp.minimum(0.025, 0.5 * size[2]), z_min)
     yaw_solid = jnp.where(narrow_x, yaw_s, yaw_s + jnp.pi / 2)
-    xy = jnp.where(is_container, wall[:2], jnp.where(has_handle, hp[:2], p[:2]))
+    xy_solid, yaw_solid = _clear_grasp(env, state, s, p[:2], yaw_solid, narrow_x, z_solid)
+    xy = jnp.where(is_container, wall[:2], jnp.where(has_handle, hp[:2], xy_solid))
     z = jnp.where(is_container, top - 0.012, jnp.where(has_handle, hp[2], z_solid))
     yaw = jnp.where(is_container, yaw_s, jnp.where(has_handle, yaw_h, yaw_solid))
     g = jnp.concatenate([xy, jnp.maximum(z, z_min)[None]])
     return g, yaw, has_handle, top
+
+
+def _rect_gap(c1, a1, h1, c2, a2, h2):
+    """Separating-axis gap between two rectangles in the plane (centre f32[2], axes f32[2, 2] as
+    rows, half extents f32[2]): > 0 iff they are apart, and never more than their distance."""
+    axes = jnp.concatenate([a1, a2])
+    proj1 = jnp.abs(axes @ a1.T) @ h1
+    proj2 = jnp.abs(axes @ a2.T) @ h2
+    return jnp.max(jnp.abs(axes @ (c2 - c1)) - proj1 - proj2)
+
+
+def _clear_grasp(env: Env, state: State, s, xy, yaw, narrow_x, z):
+    """(xy, yaw) of a solid's grasp, moved along its long side or turned a little so that the open
+    fingers come down clear of the neighbours (a carton lying next to the tomato sauce).
+
+    Candidates: offsets along the subject's long side that keep both fingers on it, and turns of
+    GRASP_TILT that still leave the object narrower than the open jaw. The nearest candidate whose
+    fingers clear every neighbour (taller than the fingertips at the grasp) by GRASP_CLEAR is taken;
+    the plain grasp when it does. Objects under or around the subject (a basket it sits in) are no
+    obstacles. Neighbours rest still while the gripper approaches, so the choice is stable."""
+    task = state.task
+    pos = state.data.xpos[jnp.asarray(env.scene.slot_body)]
+    mats = state.data.xmat[jnp.asarray(env.scene.slot_body)]
+    size = task.size[s]
+    w_close = jnp.where(narrow_x, size[0], size[1])
+    l_along = jnp.where(narrow_x, size[1], size[0])
+    yaw_s = jnp.arctan2(mats[s, 1, 0], mats[s, 0, 0])
+    along = jnp.where(narrow_x, yaw_s + jnp.pi / 2, yaw_s)
+    along = jnp.stack([jnp.cos(along), jnp.sin(along)])
+    reach = jnp.maximum(l_along / 2 - FINGER_BLOCK_HALF - 0.003, 0.0)
+    offs = jnp.arange(-3, 4) / 3 * reach  # an exact 0 in the middle
+    tilts = jnp.array([0.0, -GRASP_TILT, GRASP_TILT])
+    tilt_ok = (tilts == 0) | (
+        w_close * jnp.cos(tilts) + l_along * jnp.sin(jnp.abs(tilts))
+        <= 2 * gripper.FINGER_OPEN - 0.012
+    )
+    # neighbours' footprints (rows: the box's x and y axes in the plane)
+    ax = jnp.stack([mats[:, :2, 0], mats[:, :2, 1]], axis=1)  # [S, 2, 2]
+    ax = ax / jnp.maximum(jnp.linalg.norm(ax, axis=2, keepdims=True), 1e-6)
+    half = task.size[:, :2] / 2
+    loc = jnp.einsum("sij,sj->si", ax, xy - pos[:, :2])
+    around = jnp.all(jnp.abs(loc) < half, axis=1)  # the subject stands on / in it
+    tall = pos[:, 2] + task.size[:, 2] / 2 > z - gripper.FINGER_TIP_BELOW_GRIP
+    obstacle = task.present & tall & ~around & (jnp.arange(env.scene.num_slots) != s)
+    fx = gripper.FINGER_HALF[0]
+    f_half = jnp.array(gripper.FINGER_HALF[:2])
+
+    def clearance(o, t):
+        g = xy + o * along
+        a = yaw + t
+        u = jnp.stack([jnp.cos(a), jnp.sin(a)])
+        v = jnp.stack([-u[1], u[0]])
+        f_ax = jnp.stack([u, v])
+        fingers = g + jnp.array([-1.0, 1.0])[:, None] * (gripper.FINGER_OPEN + fx) * u
+
+        def finger_gaps(fc):
+            return jax.vmap(lambda c, a2, h: _rect_gap(fc, f_ax, f_half, c, a2, h))(
+                pos[:, :2], ax, half
+            )
+
+        gaps = jax.vmap(finger_gaps)(fingers)
+        return jnp.min(jnp.where(obstacle[None], gaps, jnp.inf))
+
+    o_grid, t_grid = jnp.meshgrid(offs, tilts)
+    cl = jax.vmap(jax.vmap(clearance))(o_grid, t_grid)
+    score = (
+        jnp.minimum(cl, GRASP_CLEAR)
+        - 0.05 * jnp.abs(o_grid)
+        - 0.01 * jnp.abs(t_grid)
+        - jnp.where(tilt_ok[:, None], 0.0, 1.0)
+    )
+    best = jnp.argmax(score)
+    return xy + o_grid.ravel()[best] * along, yaw + t_grid.ravel()[best]
 
 
 def _footprint(task, st: _Static, s):
