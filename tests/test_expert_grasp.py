@@ -132,3 +132,24 @@ def test_rect_gap_is_positive_exactly_when_rectangles_are_apart():
             seen["overlap"] += 1
             assert overlap
     assert min(seen.values()) > 30, seen
+
+
+def test_block_gap_sees_what_the_closed_fingers_would_come_down_on():
+    """The room behind a pushed subject: an object in the fingers' z span and footprint blocks,
+    one below the span or beside the fingers does not."""
+    carton = (CARTON, (0.10, 0.0, CARTON[2] / 2), 0.0)
+    env, state = _case([carton])
+    st = types.SimpleNamespace(fixture_boxes=np.zeros(0, np.int32))
+    fx2 = 2 * gripper.FINGER_HALF[0]
+
+    def gap(x, z_lo):
+        return float(
+            expert._block_gap(env, state, st, jnp.array([x, 0.0]), 0.0, z_lo, z_lo + 0.05, -1)
+        )
+
+    edge = 0.10 - CARTON[0] / 2  # the carton's near face
+    assert gap(edge - fx2 - 0.01, 0.003) == pytest.approx(0.01, abs=1e-6)  # 1 cm in front of it
+    assert gap(edge, 0.003) < 0  # on it
+    assert gap(edge, CARTON[2] + 0.001) == np.inf  # above it
+    excluded = expert._block_gap(env, state, st, jnp.array([edge, 0.0]), 0.0, 0.003, 0.053, 0)
+    assert float(excluded) == np.inf  # the pushed subject itself is no obstacle

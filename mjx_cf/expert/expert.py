@@ -21,7 +21,9 @@ Primitives:
             compartment, the rack's cradle, the basket), lower it and release. Regions reached through a side opening (the
             microwave) are entered horizontally, the grasped handle pointing out, and left the same
             way.
-            A flat object too wide to grasp (the plate) is pushed with closed fingers instead.
+            A flat object too wide to grasp (the plate) is pushed with closed fingers instead,
+            turned off its line for a while where the fingers have no room to come down behind
+            it (the cabinet's drawer handle behind LIBERO-Goal's plate).
             A subject too tall to be `in` its region standing (its centre would stay above the
             region's box: a wine bottle in a drawer, which could not be closed over it either) is
             stood at the near end of the region's long axis and pushed over along it.
@@ -39,6 +41,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from mjx_cf.env.env import Env, State
@@ -70,6 +73,8 @@ PULL_STEP = 0.02  # metres per step while pulling / pushing an articulation
 CARRY_SPEED = 0.5  # of the full 5 cm per step: a wall grasp holds a bowl against this acceleration
 OPEN_CMD, CLOSE_CMD = -1.0, 1.0
 GRASP_CLEAR = 0.005  # the open fingers come down at least this far from a neighbour where they can
+PUSH_TURN = 0.35  # rad: a push may go this much (or twice this) off its line to find room
+PUSH_ROOM = 0.003  # the closed fingers come down behind a pushed subject this far from anything
 GRASP_TILT = 0.12  # rad: a grasp across a solid may turn this much off its sides to get there
 
 
@@ -92,6 +97,7 @@ class _Static:
     art_gap: np.ndarray  # f32[NA]
     art_clear: np.ndarray  # f32[NA]
     overhangs: tuple[tuple[int, tuple[float, ...]], ...]  # (articulation, footprint) of drawers
+    fixture_boxes: np.ndarray  # i32[G] box geoms of the fixtures the fingers collide with
 
 
 @functools.cache
@@ -144,7 +150,21 @@ def _static(scene: sc_compile.Scene) -> _Static:
         art_gap=col(lambda a: a.gap, 0),
         art_clear=col(lambda a: a.clearance, 0),
         overhangs=tuple((i, a.footprint) for i, a in enumerate(arts) if a.footprint is not None),
+        fixture_boxes=_fixture_boxes(scene),
     )
+
+
+def _fixture_boxes(scene: sc_compile.Scene) -> np.ndarray:
+    m = scene.mj_model
+    own = set(np.concatenate([np.ravel(g) for g in scene.slot_geoms] + [scene.finger_geoms]))
+    ids = [
+        g
+        for g in range(m.ngeom)
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
+        and m.geom_conaffinity[g] & gripper.BIT_FINGER
+        and g not in own
+    ]
+    return np.asarray(ids, np.int32)
 
 
 # ----------------------------------------------------------------------------------- helpers
@@ -389,6 +409,41 @@ def _clear_grasp(env: Env, state: State, s, xy, yaw, narrow_x, z):
     )
     best = jnp.argmax(score)
     return xy + o_grid.ravel()[best] * along, yaw + t_grid.ravel()[best]
+
+
+def _block_gap(env: Env, state: State, st: _Static, c, yaw, z_lo, z_hi, exclude):
+    """Gap (m) between the closed fingers' footprint at grip xy `c` and yaw, spanning world z
+    [z_lo, z_hi], and every fixture box or present object (but slot `exclude`) that reaches into
+    that z range: > 0 where the fingers fit there (inf if nothing is in range)."""
+    task = state.task
+    d = state.data
+    u = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)])
+    f_ax = jnp.stack([u, jnp.stack([-u[1], u[0]])])
+    f_half = jnp.array([2 * gripper.FINGER_HALF[0], gripper.FINGER_HALF[1]])
+
+    def gaps(centre, mat, half, z_half, keep):
+        ax = jnp.swapaxes(mat[:, :2, :2], 1, 2)  # rows: the boxes' x and y axes in the plane
+        ax = ax / jnp.maximum(jnp.linalg.norm(ax, axis=2, keepdims=True), 1e-6)
+        g = jax.vmap(lambda cc, a2, h: _rect_gap(c, f_ax, f_half, cc, a2, h))(
+            centre[:, :2], ax, half[:, :2]
+        )
+        in_z = (centre[:, 2] + z_half > z_lo) & (centre[:, 2] - z_half < z_hi)
+        return jnp.min(jnp.where(keep & in_z, g, jnp.inf), initial=jnp.inf)
+
+    body = jnp.asarray(env.scene.slot_body)
+    objects = gaps(
+        d.xpos[body],
+        d.xmat[body],
+        task.size / 2,
+        task.size[:, 2] / 2,
+        task.present & (jnp.arange(env.scene.num_slots) != exclude),
+    )
+    if not len(st.fixture_boxes):
+        return objects
+    gb = jnp.asarray(st.fixture_boxes)
+    mat, half = d.geom_xmat[gb], task.geom_size[gb]
+    z_half = jnp.einsum("gk,gk->g", jnp.abs(mat[:, 2, :]), half)
+    return jnp.minimum(objects, gaps(d.geom_xpos[gb], mat, half, z_half, jnp.ones(len(gb), bool)))
 
 
 def _footprint(task, st: _Static, s):
@@ -672,14 +727,30 @@ def _push(env: Env, state: State, st: _Static, k, row):
     p, mat = _slot_pose(env, state, s)
     dst = _destination(env, state, st, k, row)
     dvec = dst["xy"] - p[:2]
-    dirn = dvec / jnp.maximum(jnp.linalg.norm(dvec), 1e-6)
-    perp = jnp.stack([-dirn[1], dirn[0]])
+    to_dst = dvec / jnp.maximum(jnp.linalg.norm(dvec), 1e-6)
     bh = task.geom_size[jnp.asarray(st.base_geom)[s]]
-    half_along = jnp.abs(dirn @ mat[:2, 0]) * bh[0] + jnp.abs(dirn @ mat[:2, 1]) * bh[1]
     push_z = jnp.maximum(p[2] + 0.004, 0.012)
+    z_lo = push_z - gripper.FINGER_TIP_BELOW_GRIP
+    z_hi = z_lo + 2 * gripper.FINGER_HALF[2]
+
+    def plan(phi):
+        """(direction, subject's half extent along it, yaw, room behind) for a push turned phi
+        off the line to the destination."""
+        dirn = jnp.where(phi == 0, to_dst, _rot2(phi, to_dst))
+        half_along = jnp.abs(dirn @ mat[:2, 0]) * bh[0] + jnp.abs(dirn @ mat[:2, 1]) * bh[1]
+        pre = p[:2] - dirn * (half_along + FINGER_BLOCK_HALF + 0.015)
+        yaw_p = jnp.arctan2(dirn[1], dirn[0]) + jnp.pi / 2  # closed fingers' narrow side leads
+        return dirn, half_along, yaw_p, _block_gap(env, state, st, pre, yaw_p, z_lo, z_hi, s)
+
+    # where the fingers cannot come down behind the subject (a drawer handle there), push it off
+    # the straight line for a while, from the nearest turn that has room
+    phis = jnp.array([0.0, PUSH_TURN, -PUSH_TURN, 2 * PUSH_TURN, -2 * PUSH_TURN])
+    dirns, halves, yaws, gaps = jax.vmap(plan)(phis)
+    best = jnp.argmax((gaps > PUSH_ROOM) - 0.01 * jnp.abs(phis))
+    dirn, half_along, push_yaw = dirns[best], halves[best], yaws[best]
+    perp = jnp.stack([-dirn[1], dirn[0]])
     back = half_along + FINGER_BLOCK_HALF + 0.015
     pre = jnp.concatenate([p[:2] - dirn * back, push_z[None]])
-    push_yaw = jnp.arctan2(dirn[1], dirn[0]) + jnp.pi / 2  # closed fingers' narrow side leads
     rel = ee[:2] - p[:2]
     along, side = rel @ dirn, rel @ perp
     behind = (
