@@ -18,9 +18,9 @@ Primitives:
             object — mug, moka pot, frying pan — by its handle, an open container by its near
             wall), carry it above the destination (a slot's top or a region; several subjects
             for one region get separate spots), rotate it to fit a narrow fixture region (a caddy
-            compartment, the rack's cradle, the basket), lower it and release. Regions reached through a side opening (the
-            microwave) are entered horizontally, the grasped handle pointing out, and left the same
-            way.
+            compartment, the rack's cradle, the basket), lower it and release. Regions reached
+            through a side opening (the microwave) are entered horizontally, the grasped handle
+            pointing out, and left the same way.
             A flat object too wide to grasp (the plate) is pushed with closed fingers instead,
             turned off its line for a while where the fingers have no room to come down behind
             it (the cabinet's drawer handle behind LIBERO-Goal's plate).
@@ -347,6 +347,19 @@ def _rect_gap(c1, a1, h1, c2, a2, h2):
     return jnp.max(jnp.abs(axes @ (c2 - c1)) - proj1 - proj2)
 
 
+def _plane_axes(mats):
+    """f32[N, 2, 2] rows: the x and y axes in the plane of N box frames (f32[N, 3, 3])."""
+    ax = jnp.swapaxes(mats[:, :2, :2], 1, 2)
+    return ax / jnp.maximum(jnp.linalg.norm(ax, axis=2, keepdims=True), 1e-6)
+
+
+def _rect_gaps(c, axes, half, centres, box_axes, box_half):
+    """f32[N] `_rect_gap` of one rectangle to N footprints (centres f32[N, 2], axes as rows)."""
+    return jax.vmap(lambda cc, a2, h: _rect_gap(c, axes, half, cc, a2, h))(
+        centres, box_axes, box_half
+    )
+
+
 def _clear_grasp(env: Env, state: State, s, xy, yaw, narrow_x, z):
     """(xy, yaw) of a solid's grasp, moved along its long side or turned a little so that the open
     fingers come down clear of the neighbours (a carton lying next to the tomato sauce).
@@ -372,9 +385,7 @@ def _clear_grasp(env: Env, state: State, s, xy, yaw, narrow_x, z):
         w_close * jnp.cos(tilts) + l_along * jnp.sin(jnp.abs(tilts))
         <= 2 * gripper.FINGER_OPEN - 0.012
     )
-    # neighbours' footprints (rows: the box's x and y axes in the plane)
-    ax = jnp.stack([mats[:, :2, 0], mats[:, :2, 1]], axis=1)  # [S, 2, 2]
-    ax = ax / jnp.maximum(jnp.linalg.norm(ax, axis=2, keepdims=True), 1e-6)
+    ax = _plane_axes(mats)  # neighbours' footprints
     half = task.size[:, :2] / 2
     loc = jnp.einsum("sij,sj->si", ax, xy - pos[:, :2])
     around = jnp.all(jnp.abs(loc) < half, axis=1)  # the subject stands on / in it
@@ -390,13 +401,7 @@ def _clear_grasp(env: Env, state: State, s, xy, yaw, narrow_x, z):
         v = jnp.stack([-u[1], u[0]])
         f_ax = jnp.stack([u, v])
         fingers = g + jnp.array([-1.0, 1.0])[:, None] * (gripper.FINGER_OPEN + fx) * u
-
-        def finger_gaps(fc):
-            return jax.vmap(lambda c, a2, h: _rect_gap(fc, f_ax, f_half, c, a2, h))(
-                pos[:, :2], ax, half
-            )
-
-        gaps = jax.vmap(finger_gaps)(fingers)
+        gaps = jax.vmap(lambda fc: _rect_gaps(fc, f_ax, f_half, pos[:, :2], ax, half))(fingers)
         return jnp.min(jnp.where(obstacle[None], gaps, jnp.inf))
 
     o_grid, t_grid = jnp.meshgrid(offs, tilts)
@@ -422,11 +427,7 @@ def _block_gap(env: Env, state: State, st: _Static, c, yaw, z_lo, z_hi, exclude)
     f_half = jnp.array([2 * gripper.FINGER_HALF[0], gripper.FINGER_HALF[1]])
 
     def gaps(centre, mat, half, z_half, keep):
-        ax = jnp.swapaxes(mat[:, :2, :2], 1, 2)  # rows: the boxes' x and y axes in the plane
-        ax = ax / jnp.maximum(jnp.linalg.norm(ax, axis=2, keepdims=True), 1e-6)
-        g = jax.vmap(lambda cc, a2, h: _rect_gap(c, f_ax, f_half, cc, a2, h))(
-            centre[:, :2], ax, half[:, :2]
-        )
+        g = _rect_gaps(c, f_ax, f_half, centre[:, :2], _plane_axes(mat), half[:, :2])
         in_z = (centre[:, 2] + z_half > z_lo) & (centre[:, 2] - z_half < z_hi)
         return jnp.min(jnp.where(keep & in_z, g, jnp.inf), initial=jnp.inf)
 
