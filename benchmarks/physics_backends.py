@@ -1,0 +1,200 @@
+"""Physics alone, MJX's JAX backend against MuJoCo Warp (`impl="warp"`), on one bucket's scene.
+
+    python -m benchmarks.physics_backends --batches 16 --steps 5          # CPU (warp-lang installed)
+    python -m benchmarks.physics_backends --batches 1024,4096,16384 --steps 20 --json out.json   # GPU
+
+Both backends start from the same states (`Env.reset` of the suite's tasks, cycled over the
+batch), carry each trial's task geometry and masses as batched model fields (`task_model`'s
+fields), and run the same `--steps` control steps (`SUBSTEPS` physics steps each) under the same
+pure-JAX control law (`gripper.action_to_ctrl` of a constant LIBERO action), in one jitted scan
+each. What this measures is the physics the env steps, not the env: no touch flags, predicates or
+policy (the env reads its contacts from the JAX backend's arrays; see benchmarks/README.md).
+Warp gets the JAX backend's contact and constraint capacities per trial (`naconmax` = batch x
+the JAX contact slots, `njmax` = the JAX constraint rows), so neither drops contacts the other
+keeps. Reported per batch: control steps/s of each, compile time, and how far the two backends'
+qpos are apart at the end (max |dq|: a contact-rich rollout diverges at the float level, so this is
+a sanity check that Warp steps the same scene, not a parity test). Prints a table, writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from mjx_cf.env.env import Env
+from mjx_cf.metrics.io import command_line, host_cpu
+from mjx_cf.scenes import compile as C
+from mjx_cf.scenes import gripper
+from mjx_cf.scenes.registry import get_suite
+
+ACTION = (0.3, -0.2, -0.4, 0.0, 0.0, 0.1, 0.5)
+# the model fields `compile.task_model` sets per trial
+TASK_FIELDS = (
+    "geom_size",
+    "geom_pos",
+    "geom_rbound",
+    "geom_aabb",
+    "body_mass",
+    "body_inertia",
+    "body_pos",
+    "body_quat",
+)
+
+
+def task_fields(task, impl: str) -> dict:
+    """One trial's model fields for `impl` (Warp holds geom_aabb as [ngeom, 2, 3], JAX as [ngeom, 6])."""
+    f = {k: getattr(task, k) for k in TASK_FIELDS}
+    if impl == "warp":
+        f["geom_aabb"] = f["geom_aabb"].reshape(-1, 2, 3)
+    return f
+
+
+# Warp computes the poses of bodies welded to the world (the fixtures) when its data is made, not
+# in `forward`; a task that moves a fixture (batched body_pos) hands them over from the JAX reset
+STATIC_POSE_FIELDS = ("xpos", "xquat", "xmat", "xipos", "ximat", "geom_xpos", "geom_xmat")
+
+
+def capacities(scene: C.Scene) -> tuple[int, int]:
+    """(contact slots, constraint rows) per trial of the JAX backend's data for this scene."""
+    d = mjx.make_data(scene.mjx_model)
+    return int(d._impl.contact.dist.shape[0]), int(d._impl.efc_J.shape[0])
+
+
+def rollout_fn(scene: C.Scene, impl: str, batch: int, steps: int):
+    """jit(vmap) of: start from a reset's data (JAX backend), forward, `steps` control steps;
+    returns the final qpos."""
+    ncon, njmax = capacities(scene)
+    if impl == "jax":
+        base = scene.mjx_model
+        data0 = mjx.make_data(base)
+    else:
+        base = mjx.put_model(scene.mj_model, impl=impl)
+        data0 = mjx.make_data(scene.mj_model, impl=impl, naconmax=batch * ncon, njmax=njmax)
+    a = jnp.asarray(ACTION, jnp.float32)
+    gq = jnp.asarray(scene.gripper_qpos)
+
+    def one(task, start):
+        m = base.replace(**task_fields(task, impl))
+        d = data0.replace(qpos=start.qpos, ctrl=start.ctrl)
+        if impl == "warp":
+            d = d.replace(**{k: getattr(start, k) for k in STATIC_POSE_FIELDS})
+        d = mjx.forward(m, d)
+
+        def control(d, _):
+            d = d.replace(ctrl=gripper.action_to_ctrl(d.qpos[gq], a))
+            d, _ = jax.lax.scan(lambda d, _: (mjx.step(m, d), None), d, None, length=C.SUBSTEPS)
+            return d, None
+
+        d, _ = jax.lax.scan(control, d, None, length=steps)
+        return d.qpos
+
+    return jax.jit(jax.vmap(one))
+
+
+def bench(scene: C.Scene, env: Env, params, batch: int, steps: int, impls) -> dict:
+    idx = jnp.arange(batch) % params.present.shape[0]
+    tp = jax.tree.map(lambda x: x[idx], params)
+    s = jax.jit(jax.vmap(env.reset))(tp, jax.random.split(jax.random.PRNGKey(0), batch))
+    row, final = {"batch": batch}, {}
+    for impl in impls:
+        f = rollout_fn(scene, impl, batch, steps)
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(tp, s.data))
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        final[impl] = jax.block_until_ready(f(tp, s.data))
+        dt = time.perf_counter() - t0
+        moved = float(jnp.max(jnp.abs(final[impl] - s.data.qpos)))
+        row[impl] = {
+            "seconds": dt,
+            "compile_s": compile_s,
+            "control_steps_per_s": batch * steps / dt,
+            "finite": bool(jnp.all(jnp.isfinite(final[impl]))),
+            "max_abs_qpos_moved": moved,
+        }
+    if len(final) == 2:
+        qa, qb = final.values()
+        row["max_abs_qpos_between"] = float(jnp.max(jnp.abs(qa - qb)))
+        row["median_abs_qpos_between"] = float(jnp.median(jnp.max(jnp.abs(qa - qb), axis=1)))
+    return row
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--suite", default="libero_cf_spatial")
+    ap.add_argument("--batches", default="16")
+    ap.add_argument("--steps", type=int, default=5, help="control steps per timed call")
+    ap.add_argument("--impls", default="jax,warp")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    impls = args.impls.split(",")
+    bad = sorted(set(impls) - {"jax", "warp"})
+    if bad:
+        ap.error(f"--impls takes jax and/or warp, got {bad}")
+    if "warp" in impls:
+        try:
+            import warp  # noqa: F401
+        except ImportError:
+            ap.error(
+                "--impls warp needs warp-lang (pip install warp-lang==1.18.0), or pass --impls jax"
+            )
+    tasks = get_suite(args.suite)
+    key = C.merge_keys([C.bucket_key(t) for t in tasks])[0]
+    scene = C.build_scene(key)
+    params = C.stack_params([C.task_params(scene, t, i) for i, t in enumerate(tasks)])
+    env = Env(scene)
+    ncon, njmax = capacities(scene)
+    out = {
+        "benchmark": "physics_backends",
+        "command": command_line("benchmarks.physics_backends", argv),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
+        "host": host_cpu(),
+        "versions": {
+            "jax": jax.__version__,
+            "mujoco": mujoco.__version__,
+            "python": platform.python_version(),
+        },
+        "suite": args.suite,
+        "bucket": key.name,
+        "substeps": C.SUBSTEPS,
+        "contact_slots_per_trial": ncon,
+        "constraint_rows_per_trial": njmax,
+        "rows": [],
+    }
+    if "warp" in impls:
+        import warp
+
+        out["versions"]["warp"] = warp.config.version
+    print(f"# physics backends, {args.suite} bucket {key.name}, {out['device']}, {out['date']}")
+    print(
+        f"{'batch':>7s} "
+        + " ".join(f"{i + ' ctrl steps/s':>22s} {'compile s':>9s}" for i in impls)
+        + f" {'max |dq| between':>17s}"
+    )
+    for b in [int(x) for x in args.batches.split(",")]:
+        r = bench(scene, env, params, b, args.steps, impls)
+        out["rows"].append(r)
+        print(
+            f"{b:7d} "
+            + " ".join(
+                f"{r[i]['control_steps_per_s']:22,.0f} {r[i]['compile_s']:9.1f}" for i in impls
+            )
+            + f" {r.get('max_abs_qpos_between', float('nan')):17.3g}",
+            flush=True,
+        )
+        if args.json:  # rewritten after each batch: a run cut by a timeout keeps what it measured
+            with open(args.json, "w") as f:
+                json.dump(out, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# MuJoCo Warp (impl="warp") against MJX's JAX backend on the GPU, physics alone (benchmarks/physics_backends.py).
+# warp-lang 1.18.0 (149 MB wheel) and the mujoco wheels (35 MB) do not fit one device call's 64 MiB
+# carry next to the tracked tree (~14 MB). They travel repacked as xz tarballs of the installed
+# packages (mujoco without its studio app, filament renderer and mjx test data: 7 MB; warp without
+# tests, examples and the CPU-only warp-clang.so: 79 MB, in 2 parts), over 2 consecutive calls
+# while the machine is warm; `--stage` unpacks mujoco into /tmp/site and copies each part to /tmp:
+#   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 SHA256
+#   call 1, carry [.warp/mj.tar.xz, .warp/q0]:  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
+#   call 2, carry [.warp/q1, .warp/SHA256]:     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && bash tools/gpu_warp_bench.sh OUT DEADLINE_S [BATCHES] [STEPS]
+set -u
+untar() { python3 -c "import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2], filter='data')" "$1" "$2"; }
+if [ "${1:-}" = "--pack" ]; then
+  W=$(mktemp -d); pip download -q --no-deps --only-binary=:all: --python-version 3.12 --platform manylinux_2_28_x86_64 \
+    warp-lang==1.18.0 mujoco==3.17.0 mujoco-mjx==3.17.0 trimesh -d "$W/whl" || exit 1
+  pip install -q --no-deps --target "$W/warp" "$W"/whl/warp_lang-*.whl && pip install -q --no-deps --target "$W/mj" \
+    "$W"/whl/mujoco-*.whl "$W"/whl/mujoco_mjx-*.whl "$W"/whl/trimesh-*.whl || exit 1
+  mkdir -p .warp
+  (cd "$W/mj" && tar --exclude=mujoco/experimental/studio --exclude=mujoco/mjx/test_data --exclude='__pycache__' \
+    --exclude='mujoco/_render_filament*' -cf - . | xz -9e -T0) > .warp/mj.tar.xz || exit 1
+  (cd "$W/warp" && tar --exclude=warp/tests --exclude=warp/examples --exclude='__pycache__' \
+    --exclude=warp/bin/warp-clang.so -cf - warp warp_lang-*.dist-info | xz -9e -T0) > "$W/w.tar.xz" || exit 1
+  head -c 45000000 "$W/w.tar.xz" > .warp/q0; tail -c +45000001 "$W/w.tar.xz" > .warp/q1
+  (cd "$W" && sha256sum w.tar.xz | cut -d' ' -f1) > .warp/SHA256; ls -l .warp; exit 0
+fi
+if [ "${1:-}" = "--stage" ]; then
+  if [ -f .warp/mj.tar.xz ]; then mkdir -p /tmp/site && untar .warp/mj.tar.xz /tmp/site || exit 1; fi
+  for p in .warp/q*; do [ -f "$p" ] && cp "$p" /tmp/w_"$(basename "$p")"; done
+  [ -f .warp/SHA256 ] && cp .warp/SHA256 /tmp/w_SHA256
+  ls -l /tmp/w_* 2>/dev/null; exit 0
+fi
+OUT=${1:?out}; DEADLINE=${2:-300}; BATCHES=${3:-4096,16384}; STEPS=${4:-20}
+T0=$(date +%s); mkdir -p "$OUT"
+cat /tmp/w_q0 /tmp/w_q1 > /tmp/w.tar.xz || { echo "missing a part: stage .warp/q0 and .warp/q1 first"; exit 2; }
+[ "$(sha256sum /tmp/w.tar.xz | cut -d' ' -f1)" = "$(cat /tmp/w_SHA256)" ] || { echo "reassembled warp tarball: checksum differs"; exit 2; }
+mkdir -p /tmp/warpsite && untar /tmp/w.tar.xz /tmp/warpsite || exit 2
+export PYTHONPATH=/tmp/warpsite:${PYTHONPATH:-} PYTHONUNBUFFERED=1
+python3 -c "import warp as wp; wp.init(); print('warp', wp.config.version, wp.get_devices())" 2>&1 | tail -3
+left=$(( DEADLINE - 10 - ($(date +%s) - T0) ))
+timeout -k 5 "$left" python3 -m benchmarks.physics_backends --batches "$BATCHES" --steps "$STEPS" \
+  --json "$OUT/physics_backends.json" > /tmp/physics_backends.log 2>&1
+echo "exit $?"; grep -v -i "overflow\|To disable\|^Module\|iterations limit" /tmp/physics_backends.log | tail -n 30
+grep -c -i "overflow" /tmp/physics_backends.log | sed 's/^/overflow warnings: /'
+cp /tmp/physics_backends.log "$OUT/"
