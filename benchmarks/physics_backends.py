@@ -9,9 +9,9 @@ fields), and run the same `--steps` control steps (`SUBSTEPS` physics steps each
 pure-JAX control law (`gripper.action_to_ctrl` of a constant LIBERO action), in one jitted scan
 each. What this measures is the physics the env steps, not the env: no touch flags, predicates or
 policy (the env reads its contacts from the JAX backend's arrays; see benchmarks/README.md).
-Warp gets the JAX backend's contact and constraint capacities per trial (`naconmax` = batch x
-the JAX contact slots, `njmax` = the JAX constraint rows), so neither drops contacts the other
-keeps. Reported per batch: control steps/s of each, compile time, and how far the two backends'
+Warp gets the JAX backend's contact and constraint capacities (`naconmax` = batch x the JAX contact
+slots per trial, one pool for the batch; `njmax` = the JAX constraint rows per trial), so neither
+drops contacts the other keeps. Reported per batch: control steps/s of each, compile time, and how far the two backends'
 qpos are apart at the end (max |dq|: a contact-rich rollout diverges at the float level, so this is
 a sanity check that Warp steps the same scene, not a parity test). Prints a table, writes JSON.
 """
@@ -71,18 +71,22 @@ def rollout_fn(scene: C.Scene, impl: str, batch: int, steps: int):
     """jit(vmap) of: start from a reset's data (JAX backend), forward, `steps` control steps;
     returns the final qpos."""
     ncon, njmax = capacities(scene)
-    if impl == "jax":
-        base = scene.mjx_model
-        data0 = mjx.make_data(base)
-    else:
-        base = mjx.put_model(scene.mj_model, impl=impl)
-        data0 = mjx.make_data(scene.mj_model, impl=impl, naconmax=batch * ncon, njmax=njmax)
+    base = scene.mjx_model if impl == "jax" else mjx.put_model(scene.mj_model, impl=impl)
+
+    def make_data():
+        if impl == "jax":
+            return mjx.make_data(base)
+        # made inside the vmap: Warp's contact buffer is then one pool for all trials (naconmax is
+        # its size across the batch); a data made outside and closed over would be copied per
+        # trial, batch x the pool, and its kernels would still see only naconmax contacts
+        return mjx.make_data(scene.mj_model, impl=impl, naconmax=batch * ncon, njmax=njmax)
+
     a = jnp.asarray(ACTION, jnp.float32)
     gq = jnp.asarray(scene.gripper_qpos)
 
     def one(task, start):
         m = base.replace(**task_fields(task, impl))
-        d = data0.replace(qpos=start.qpos, ctrl=start.ctrl)
+        d = make_data().replace(qpos=start.qpos, ctrl=start.ctrl)
         if impl == "warp":
             d = d.replace(**{k: getattr(start, k) for k in STATIC_POSE_FIELDS})
         d = mjx.forward(m, d)
