@@ -19,17 +19,14 @@ a sanity check that Warp steps the same scene, not a parity test). Prints a tabl
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 
 import jax
 import jax.numpy as jnp
-import mujoco
 from mujoco import mjx
 
+from benchmarks._common import Report, parse_ints
 from mjx_cf.env.env import Env
-from mjx_cf.metrics.io import command_line, host_cpu
 from mjx_cf.scenes import compile as C
 from mjx_cf.scenes import gripper
 from mjx_cf.scenes.registry import get_suite
@@ -155,37 +152,31 @@ def main(argv=None) -> int:
     params = C.stack_params([C.task_params(scene, t, i) for i, t in enumerate(tasks)])
     env = Env(scene)
     ncon, njmax = capacities(scene)
-    out = {
-        "benchmark": "physics_backends",
-        "command": command_line("benchmarks.physics_backends", argv),
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
-        "host": host_cpu(),
-        "versions": {
-            "jax": jax.__version__,
-            "mujoco": mujoco.__version__,
-            "python": platform.python_version(),
-        },
+    config = {
         "suite": args.suite,
         "bucket": key.name,
+        "impls": impls,
+        "steps": args.steps,
         "substeps": C.SUBSTEPS,
         "contact_slots_per_trial": ncon,
         "constraint_rows_per_trial": njmax,
-        "rows": [],
     }
     if "warp" in impls:
         import warp
 
-        out["versions"]["warp"] = warp.config.version
-    print(f"# physics backends, {args.suite} bucket {key.name}, {out['device']}, {out['date']}")
+        config["warp"] = warp.config.version
+    report = Report("physics_backends", "benchmarks.physics_backends", argv, args.json, config)
+    print(
+        f"# physics backends, {args.suite} bucket {key.name}, {report['device']}, {report['date']}"
+    )
     print(
         f"{'batch':>7s} "
         + " ".join(f"{i + ' ctrl steps/s':>22s} {'compile s':>9s}" for i in impls)
         + f" {'max |dq| between':>17s}"
     )
-    for b in [int(x) for x in args.batches.split(",")]:
+    for b in parse_ints(args.batches):
         r = bench(scene, env, params, b, args.steps, impls)
-        out["rows"].append(r)
+        report.append("rows", r)  # rewritten after each batch: a timeout keeps what it measured
         print(
             f"{b:7d} "
             + " ".join(
@@ -194,9 +185,7 @@ def main(argv=None) -> int:
             + f" {r.get('max_abs_qpos_between', float('nan')):17.3g}",
             flush=True,
         )
-        if args.json:  # rewritten after each batch: a run cut by a timeout keeps what it measured
-            with open(args.json, "w") as f:
-                json.dump(out, f, indent=2)
+    report.save(complete=True)
     return 0
 
 
