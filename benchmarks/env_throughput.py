@@ -109,15 +109,36 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--c-batch", type=int, default=None, help="batch for mujoco.rollout (default: largest)"
     )
+    ap.add_argument(
+        "--impl",
+        choices=("jax", "warp"),
+        default="jax",
+        help="the env's physics: MJX's JAX backend or MuJoCo Warp (needs warp-lang)",
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    if args.impl == "warp":
+        from mjx_cf.env.warp_backend import WarpUnavailableError, require_warp
+
+        try:
+            require_warp()
+        except WarpUnavailableError as e:
+            ap.error(str(e))
     tasks = get_suite(args.suite)
     key = C.merge_keys([C.bucket_key(t) for t in tasks])[0]
     scene = C.build_scene(key)
     params = C.stack_params([C.task_params(scene, t, i) for i, t in enumerate(tasks)])
-    env = Env(scene)
     batches = [int(b) for b in args.batches.split(",")]
-    rows = [bench_mjx(env, params, b, args.steps) for b in batches]
+    # Warp's contact pool is sized for the batch: one env per batch size
+    rows = [
+        bench_mjx(
+            Env(scene, impl=args.impl, warp_worlds=b if args.impl == "warp" else 0),
+            params,
+            b,
+            args.steps,
+        )
+        for b in batches
+    ]
     threads = os.cpu_count() or 1
     c = bench_c(scene, params, args.c_batch or max(batches), args.steps, threads)
     dev = jax.devices()[0]
@@ -134,13 +155,14 @@ def main(argv=None) -> int:
         },
         "suite": args.suite,
         "bucket": key.name,
+        "impl": args.impl,
         "substeps": C.SUBSTEPS,
         "timestep": C.TIMESTEP,
         "mjx": rows,
         "c_mujoco": c,
     }
     print(
-        f"# env throughput, {args.suite} bucket {key.name}, device {out['device']}, {out['date']}"
+        f"# env throughput, {args.suite} bucket {key.name}, physics {args.impl}, device {out['device']}, {out['date']}"
     )
     print(f"{'batch':>7s} {'MJX ctrl steps/s':>17s} {'compile s':>10s}")
     for r in rows:

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# MuJoCo Warp (impl="warp") against MJX's JAX backend on the GPU, physics alone (benchmarks/physics_backends.py).
+# MuJoCo Warp (impl="warp") on the GPU: the env on Warp (benchmarks/env_throughput.py --impl warp), then the
+# physics alone against MJX's JAX backend in the same process (benchmarks/physics_backends.py).
 # warp-lang 1.18.0 (149 MB wheel) and the mujoco wheels (35 MB) do not fit one device call's 64 MiB
 # carry next to the tracked tree (~14 MB). They travel repacked as xz tarballs of the installed
 # packages (mujoco without its studio app, filament renderer and mjx test data: 7 MB; warp without
@@ -36,9 +37,17 @@ cat /tmp/w_q0 /tmp/w_q1 > /tmp/w.tar.xz || { echo "missing a part: stage .warp/q
 mkdir -p /tmp/warpsite && untar /tmp/w.tar.xz /tmp/warpsite || exit 2
 export PYTHONPATH=/tmp/warpsite:${PYTHONPATH:-} PYTHONUNBUFFERED=1
 python3 -c "import warp as wp; wp.init(); print('warp', wp.config.version, wp.get_devices())" 2>&1 | tail -3
-left=$(( DEADLINE - 10 - ($(date +%s) - T0) ))
-timeout -k 5 "$left" python3 -m benchmarks.physics_backends --batches "$BATCHES" --steps "$STEPS" \
-  --json "$OUT/physics_backends.json" > /tmp/physics_backends.log 2>&1
-echo "exit $?"; grep -v -i "overflow\|To disable\|^Module\|iterations limit" /tmp/physics_backends.log | tail -n 30
-grep -c -i "overflow" /tmp/physics_backends.log | sed 's/^/overflow warnings: /'
-cp /tmp/physics_backends.log "$OUT/"
+run() {  # run NAME SECONDS ARGS...: one benchmark under what is left of DEADLINE
+  local n=$1 s=$2; shift 2
+  local left=$(( DEADLINE - 10 - ($(date +%s) - T0) )); (( s > left )) && s=$left
+  if (( s < 40 )); then echo "=== $n skipped ($s s left)"; return; fi
+  echo "=== $n ($s s) $(date +%T)"
+  timeout -k 5 "$s" python3 -m "benchmarks.$n" "$@" > "/tmp/$n.log" 2>&1
+  echo "exit $?"; grep -v -i "overflow\|To disable\|^Module\|iterations limit" "/tmp/$n.log" | tail -n 20
+  echo "overflow warnings: $(grep -c -i 'overflow' "/tmp/$n.log")"; cp "/tmp/$n.log" "$OUT/"
+}
+# the issue-2 metric first: the env (touch flags, predicates) on Warp physics; then the physics
+# alone with both backends in one process (the same-call JAX baseline)
+run env_throughput 170 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 --json "$OUT/env_throughput_warp.json"
+run physics_backends 200 --batches "${BATCHES%%,*}" --steps "$STEPS" --json "$OUT/physics_backends.json"
+ls -l "$OUT"

@@ -12,6 +12,7 @@ stays rectangular.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +20,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from mjx_cf.env import warp_backend
 from mjx_cf.grounding import contacts, predicates
 from mjx_cf.scenes import gripper
 from mjx_cf.scenes.compile import (
@@ -70,10 +72,41 @@ class ActionError(ValueError):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Env:
-    """A LIBERO-CF environment over one compiled bucket."""
+    """A LIBERO-CF environment over one compiled bucket.
+
+    `impl` picks the physics: "jax" (MJX's JAX backend, the default) or "warp" (MuJoCo Warp, GPU;
+    needs warp-lang; see `env.warp_backend`). Both give the same State layout except `data`.
+    """
 
     scene: Scene
     substeps: int = SUBSTEPS
+    impl: str = "jax"
+    warp_worlds: int = 0  # impl="warp": trials per vmapped call (sizes Warp's contact pool)
+
+    def __post_init__(self):
+        if self.impl not in ("jax", "warp"):
+            raise ValueError(f"Env impl must be 'jax' or 'warp', got {self.impl!r}")
+        if self.impl == "warp":
+            warp_backend.require_warp()
+            self._warp  # noqa: B018  (builds the Warp model now: a bad warp_worlds fails here)
+
+    @functools.cached_property
+    def _warp(self) -> warp_backend.WarpPhysics:
+        return warp_backend.WarpPhysics.build(self.scene, self.warp_worlds)
+
+    def _model(self, task: TaskParams) -> mjx.Model:
+        if self.impl == "warp":
+            return self._warp.task_model(task)
+        return task_model(self.scene, task)
+
+    def _touch(self, data) -> jax.Array:
+        """bool[2, num_targets]: per-finger touch flags of the physics state."""
+        sc = self.scene
+        if self.impl == "warp":
+            return self._warp.touch_per_finger(data)
+        return contacts.finger_touch_per_finger(
+            data, sc.geom_owner, sc.finger_geoms, sc.num_targets
+        )
 
     # ----------------------------------------------------------------- reset
     def reset(self, task: TaskParams, rng: jax.Array) -> State:
@@ -123,6 +156,8 @@ class Env:
         qpos = qpos.at[idx].set(jnp.concatenate([pos, quat], axis=1))
         data = data.replace(qpos=qpos, ctrl=jnp.asarray(gripper.home_qpos()))
         data = mjx.forward(m, data)
+        if self.impl == "warp":  # placed with the JAX backend, simulated by Warp from here
+            data = self._warp.from_jax(self._model(task), data)
         nt = sc.num_targets
         metrics = Metrics(
             touched=jnp.zeros(nt, bool),
@@ -138,7 +173,7 @@ class Env:
             faithful_subgoals=jnp.int32(0),
             invalid=jnp.bool_(False),
         )
-        touch = contacts.finger_touch_per_finger(data, sc.geom_owner, sc.finger_geoms, nt)
+        touch = self._touch(data)
         return State(
             task=task,
             data=data,
@@ -169,7 +204,7 @@ class Env:
         bad = ~jnp.all(jnp.isfinite(action))
         noop = jnp.array([0, 0, 0, 0, 0, 0, -1], jnp.float32)
         action = jnp.where(bad, noop, jnp.clip(action, -1.0, 1.0))
-        m = task_model(sc, state.task)
+        m = self._model(state.task)
         qg = state.data.qpos[sc.gripper_qpos]
         ctrl = gripper.action_to_ctrl(qg, action)
         data = state.data.replace(ctrl=ctrl)
@@ -179,10 +214,12 @@ class Env:
 
         data, _ = jax.lax.scan(substep, data, None, length=self.substeps)
         nan_state = ~jnp.all(jnp.isfinite(data.qpos))
-        data = jax.tree.map(lambda new, old: jnp.where(nan_state, old, new), data, state.data)
+        if self.impl == "warp":
+            data = self._warp.keep_finite(data, state.data, nan_state)
+        else:
+            data = jax.tree.map(lambda new, old: jnp.where(nan_state, old, new), data, state.data)
         step = state.step + 1
-        nt = sc.num_targets
-        touch = contacts.finger_touch_per_finger(data, sc.geom_owner, sc.finger_geoms, nt)
+        touch = self._touch(data)
         metrics = self._update_metrics(state, data, touch.any(axis=0), step, bad | nan_state)
         holds = predicates.evaluate_each(
             state.task, data.xpos, data.xmat, jnp.asarray(sc.slot_body), self.art_state(data)

@@ -28,9 +28,10 @@ def expert_trajectories(
     seed: int,
     snapshot_every: int,
     wait_steps: int = 10,
+    impl: str = "jax",
 ):
     """Runs the expert on every task x trial; returns (metrics, qpos, qvel snapshots, task index)."""
-    env = Env(scene)
+    env = Env(scene, impl=impl, warp_worlds=len(tasks) * trials if impl == "warp" else 0)
     params = sc_compile.stack_params(
         [sc_compile.task_params(scene, t, i) for i, t in enumerate(tasks)]
     )
@@ -62,19 +63,25 @@ def expert_trajectories(
 
 
 def check_tasks(
-    tasks: Sequence[TaskSpec], trials: int = 8, seed: int = 0, parity_states: int = 200
+    tasks: Sequence[TaskSpec],
+    trials: int = 8,
+    seed: int = 0,
+    parity_states: int = 200,
+    impl: str = "jax",
 ) -> int:
     """Prints per-task expert success/grounding and the C MuJoCo touch agreement; exit code 0 if every
-    task reaches EXPERT_TARGET success."""
+    task reaches EXPERT_TARGET success. `impl` is the env's physics ("jax" or "warp"); the touch
+    agreement is always the JAX accessor's, on the states of those trajectories."""
     worst = 1.0
     print(
-        f"expert check: {len(tasks)} tasks x {trials} trials (seed {seed}, device {jax.devices()[0].platform})"
+        f"expert check: {len(tasks)} tasks x {trials} trials (seed {seed}, device "
+        f"{jax.devices()[0].platform}, physics {impl})"
     )
     for key, group in group_by_bucket(tasks):
         t0 = time.time()
         scene = sc_compile.build_scene(key)
         metrics, qp, qv, ti, params = expert_trajectories(
-            scene, group, trials, seed, snapshot_every=5
+            scene, group, trials, seed, snapshot_every=5, impl=impl
         )
         dt = time.time() - t0
         print(f"\nbucket {key.name}: {len(group)} tasks, {dt:.1f} s (incl. compile)")

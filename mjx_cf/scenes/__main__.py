@@ -4,7 +4,8 @@ Commands:
     list [SUITE ...]  every suite (or those named) with its tasks: instruction, faithful and biased
                    conditions, layout, scene changes and max steps.
     markdown       the task documentation (the contents of docs/TASKS.md).
-    check [SUITE ...] [--trials N]  run the scripted expert batched on every task; touch parity with C MuJoCo.
+    check [SUITE ...] [--trials N] [--impl jax|warp]  run the scripted expert batched on every task;
+                   touch parity with C MuJoCo.
 
 An unknown suite prints one line with the closest names and exits with code 2.
 """
@@ -38,11 +39,19 @@ def _list(suites: list[str]) -> int:
     return 0
 
 
-def _check(suites: list[str], trials: int) -> int:
+def _check(suites: list[str], trials: int, impl: str) -> int:
     from mjx_cf.evaluate.check import check_tasks  # heavy (jax, mujoco): only for `check`
 
+    if impl == "warp":
+        from mjx_cf.env.warp_backend import WarpUnavailableError, require_warp
+
+        try:
+            require_warp()
+        except WarpUnavailableError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     tasks = tuple(t for s in suites for t in registry.get_suite(s))
-    return int(check_tasks(tasks, trials=trials))
+    return int(check_tasks(tasks, trials=trials, impl=impl))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,6 +64,12 @@ def main(argv: list[str] | None = None) -> int:
             p.add_argument(
                 "--trials", type=int, default=8, help="seeded trials per task (default 8)"
             )
+            p.add_argument(
+                "--impl",
+                choices=("jax", "warp"),
+                default="jax",
+                help="the env's physics: MJX's JAX backend (default) or MuJoCo Warp (needs warp-lang)",
+            )
     sub.add_parser("markdown")
     args = ap.parse_args(argv)
     if args.cmd == "markdown":
@@ -65,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     except registry.UnknownSuiteError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    return _list(suites) if args.cmd == "list" else _check(suites, args.trials)
+    return _list(suites) if args.cmd == "list" else _check(suites, args.trials, args.impl)
 
 
 if __name__ == "__main__":

@@ -205,6 +205,7 @@ class Scene:
     art_fixture: np.ndarray  # i32[NA] the fixture each articulation belongs to
     articulations: tuple[templates.Articulation, ...]  # handle geometry etc. (the expert reads it)
     fixed_regions: tuple[templates.Region, ...]  # regions defined by fixtures (static)
+    xml: str = ""  # the MJCF the model was compiled from (the Warp backend adds its sensors to it)
 
     @property
     def num_slots(self) -> int:
@@ -356,6 +357,7 @@ def build_scene(key: BucketKey) -> Scene:
         art_fixture=art_fixture,
         articulations=tuple(art),
         fixed_regions=tuple(r for fb in fixture_builds for r in fb.regions),
+        xml=xml,
     )
 
 

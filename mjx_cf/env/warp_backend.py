@@ -1,0 +1,181 @@
+"""MuJoCo Warp (`mjx.put_model(..., impl="warp")`) as the env's physics: `Env(scene, impl="warp")`.
+
+Everything above the physics is shared with the JAX backend: the reset samples its initial state
+with MJX's JAX backend (region placement needs its kinematics, and it is one forward per trial),
+then hands the state over to Warp; `step` runs Warp's `mjx.step`; predicates and observations read
+`data.xpos` / `data.xmat` / `data.qpos`, which both backends carry.
+
+Two things differ from the JAX backend, both handled here:
+- **Touch flags come from contact sensors**, not from the contact buffer. Under `vmap` Warp's
+  contacts live in one pool shared by all trials, which a trial cannot read as its own; its
+  sensors are per trial. The Warp model is the bucket's MJCF plus one `contact` sensor per
+  (finger geom, touch-target body), `data="found"`; `touch_per_finger` maps them onto the same
+  touch targets as `grounding.contacts.finger_touch_per_finger` (tested against it).
+- **Warp poses the bodies welded to the world (the fixtures) when its data is made, not in
+  `forward`**, and a task moves them (batched `body_pos`). `from_jax` hands their poses over from
+  the JAX reset's data, and they stay put: nothing moves a welded body.
+
+Capacities: Warp's contacts are one pool for all the trials of a vmapped call, sized when its
+data is made (inside the vmap, in `from_jax`): `Env(scene, impl="warp", warp_worlds=N)` sizes it
+for N trials x the JAX backend's contact slots; each trial gets the JAX backend's constraint rows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+# poses Warp computes only when its data is made (bodies welded to the world); see the docstring
+STATIC_POSE_FIELDS = ("xpos", "xquat", "xmat", "xipos", "ximat", "geom_xpos", "geom_xmat")
+# the model fields a task replaces (`compile.task_model`'s); Warp holds geom_aabb as [ngeom, 2, 3]
+TASK_FIELDS = (
+    "geom_size",
+    "geom_pos",
+    "geom_rbound",
+    "geom_aabb",
+    "body_mass",
+    "body_inertia",
+    "body_pos",
+    "body_quat",
+)
+
+
+class WarpUnavailableError(ImportError):
+    """warp-lang is not installed (the JAX backend needs nothing more)."""
+
+
+def require_warp() -> None:
+    try:
+        import warp  # noqa: F401
+    except ImportError as e:
+        raise WarpUnavailableError(
+            "impl='warp' needs MuJoCo Warp's runtime: pip install warp-lang==1.18.0 "
+            "(or pip install -e '.[warp]'); impl='jax' needs nothing more"
+        ) from e
+
+
+def touch_bodies(scene) -> tuple[np.ndarray, np.ndarray]:
+    """(body ids, their touch-target index): every body owning a touch target's geoms.
+
+    Raises:
+      ValueError: a body holds geoms of two touch targets (a body-level sensor would merge them).
+    """
+    m = scene.mj_model
+    bodies, targets = [], []
+    for b in range(m.nbody):
+        owners = set(int(o) for o in scene.geom_owner[m.geom_bodyid == b]) - {-1}
+        if len(owners) > 1:
+            raise ValueError(
+                f"body {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)!r} of bucket "
+                f"{scene.key.name} holds geoms of touch targets {sorted(owners)}: Warp's touch "
+                "sensors match whole bodies; give each target its own body"
+            )
+        if owners:
+            bodies.append(b)
+            targets.append(owners.pop())
+    return np.array(bodies, np.int32), np.array(targets, np.int32)
+
+
+def sensor_model(scene) -> mujoco.MjModel:
+    """The bucket's MjModel with one `found` contact sensor per (finger geom, touch-target body).
+
+    Sensor k*nb + j is finger k against touch body j. Bodies, geoms and joints keep their ids.
+    """
+    m = scene.mj_model
+    spec = mujoco.MjSpec.from_string(scene.xml)
+    bodies, _ = touch_bodies(scene)
+    for f in scene.finger_geoms:
+        gname = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(f))
+        for b in bodies:
+            spec.add_sensor(
+                type=mujoco.mjtSensor.mjSENS_CONTACT,
+                objtype=mujoco.mjtObj.mjOBJ_GEOM,
+                objname=gname,
+                reftype=mujoco.mjtObj.mjOBJ_BODY,
+                refname=mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)),
+                intprm=[1, 0, 1],  # data="found", no reduction, one slot
+            )
+    out = spec.compile()
+    if out.ngeom != m.ngeom or out.nbody != m.nbody or out.nq != m.nq or m.nsensor:
+        raise AssertionError("the sensor model must keep the bucket's ids and be its only sensors")
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class WarpPhysics:
+    """The Warp model of one bucket (with touch sensors) and its capacities for `worlds` trials."""
+
+    mj_model: mujoco.MjModel  # the bucket's model plus the touch sensors
+    model: mjx.Model
+    worlds: int  # trials per vmapped call the contact pool is sized for
+    contacts_per_world: int
+    njmax: int
+    sensor_target: np.ndarray  # i32[nb] touch target of each touch body
+    num_targets: int
+
+    @classmethod
+    def build(cls, scene, worlds: int) -> WarpPhysics:
+        require_warp()
+        if worlds < 1:
+            raise ValueError(
+                f"impl='warp' needs the number of trials per vmapped call (warp_worlds), got {worlds}: "
+                "Warp's contacts are one pool for the whole batch, sized when its data is made"
+            )
+        mj = sensor_model(scene)
+        jd = mjx.make_data(scene.mjx_model)
+        _, targets = touch_bodies(scene)
+        return cls(
+            mj_model=mj,
+            model=mjx.put_model(mj, impl="warp"),
+            worlds=worlds,
+            contacts_per_world=int(jd._impl.contact.dist.shape[0]),
+            njmax=int(jd._impl.efc_J.shape[0]),
+            sensor_target=targets,
+            num_targets=scene.num_targets,
+        )
+
+    def task_model(self, task) -> mjx.Model:
+        f = {k: getattr(task, k) for k in TASK_FIELDS}
+        f["geom_aabb"] = f["geom_aabb"].reshape(-1, 2, 3)
+        return self.model.replace(**f)
+
+    def from_jax(self, m: mjx.Model, jd: mjx.Data) -> mjx.Data:
+        """One trial's Warp data from a JAX-backend data after its forward; runs Warp's forward.
+
+        Call it inside the vmap over trials: the data is made there, so its contact buffer is one
+        pool of `worlds` x the JAX backend's slots for the whole batch (made outside and closed
+        over it would be copied per trial, and Warp's kernels would still see one trial's pool).
+        """
+        d = mjx.make_data(
+            self.mj_model,
+            impl="warp",
+            naconmax=self.worlds * self.contacts_per_world,
+            njmax=self.njmax,
+        )
+        d = d.replace(
+            qpos=jd.qpos,
+            qvel=jd.qvel,
+            ctrl=jd.ctrl,
+            act=jd.act,
+            time=jd.time,
+            **{k: getattr(jd, k) for k in STATIC_POSE_FIELDS},
+        )
+        return mjx.forward(m, d)
+
+    @staticmethod
+    def keep_finite(new: mjx.Data, old: mjx.Data, bad: jax.Array) -> mjx.Data:
+        """`old`'s state where `bad` (a NaN physics state), per trial; the batch's contact pool
+        and constraint rows are left as they are (replacing them per trial would split the pool)."""
+        fields = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time", "xpos", "xquat", "xmat")
+        return new.replace(**{k: jnp.where(bad, getattr(old, k), getattr(new, k)) for k in fields})
+
+    def touch_per_finger(self, data: mjx.Data) -> jax.Array:
+        """bool[2, num_targets]: which touch targets each finger is in contact with now."""
+        found = (data.sensordata.reshape(2, -1) > 0).astype(jnp.int32)
+        tgt = jnp.asarray(self.sensor_target)  # several bodies may make one target (a fixture)
+        return jnp.zeros((2, self.num_targets), jnp.int32).at[:, tgt].max(found) > 0

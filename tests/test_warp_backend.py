@@ -1,0 +1,101 @@
+"""The MuJoCo Warp physics of the env (`Env(scene, impl="warp")`).
+
+Without warp-lang (CI) only the backend-independent parts run: which bodies carry touch sensors,
+and the errors for a bad `impl` / a missing warp-lang. With it (`pip install warp-lang==1.18.0`;
+on CPU Warp compiles its kernels with its bundled clang), the touch sensors are checked against
+the JAX backend's contact accessor on the states of expert trajectories, and a Warp expert
+rollout against the JAX one.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjx_cf.env import warp_backend as W
+from mjx_cf.env.env import Env
+from mjx_cf.scenes import compile as C
+from mjx_cf.scenes.registry import get_suite
+
+HAS_WARP = importlib.util.find_spec("warp") is not None
+SUITE = get_suite("libero_cf_spatial")
+needs_warp = pytest.mark.skipif(not HAS_WARP, reason="warp-lang is not installed")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return C.build_scene(C.merge_keys([C.bucket_key(t) for t in SUITE])[0])
+
+
+def test_touch_bodies_cover_every_touch_geom(scene):
+    bodies, targets = W.touch_bodies(scene)
+    m = scene.mj_model
+    owned = np.nonzero(scene.geom_owner >= 0)[0]
+    want = {(int(m.geom_bodyid[g]), int(scene.geom_owner[g])) for g in owned}
+    assert set(zip(bodies.tolist(), targets.tolist(), strict=True)) == want
+    assert set(targets.tolist()) == set(range(scene.num_targets))
+
+
+def test_bad_impl_is_refused(scene):
+    with pytest.raises(ValueError, match="'jax' or 'warp'"):
+        Env(scene, impl="cuda")
+
+
+@pytest.mark.skipif(HAS_WARP, reason="warp-lang is installed")
+def test_warp_without_warp_lang_names_the_fix(scene):
+    with pytest.raises(W.WarpUnavailableError, match="pip install warp-lang"):
+        Env(scene, impl="warp", warp_worlds=4)
+
+
+@needs_warp
+def test_warp_needs_a_batch_size(scene):
+    with pytest.raises(ValueError, match="warp_worlds"):
+        Env(scene, impl="warp")
+
+
+@pytest.fixture(scope="module")
+def expert_states(scene):
+    from mjx_cf.evaluate.check import expert_trajectories
+
+    tasks = [SUITE[0], SUITE[6]]
+    metrics, qp, qv, ti, params = expert_trajectories(scene, tasks, 1, 0, snapshot_every=10)
+    n_snap = qp.shape[1]
+    rows = np.repeat(ti, n_snap)
+    return (
+        jax.tree.map(lambda x: np.asarray(x)[rows], params),
+        qp.reshape(-1, qp.shape[-1]),
+        qv.reshape(-1, qv.shape[-1]),
+        metrics,
+    )
+
+
+@needs_warp
+def test_touch_sensors_equal_the_jax_accessor(scene, expert_states):
+    tp, qp, qv, _ = expert_states
+    jenv = Env(scene)
+    wenv = Env(scene, impl="warp", warp_worlds=qp.shape[0])
+
+    def flags(t, q, v):
+        m = C.task_model(scene, t)
+        d = mjx.forward(m, mjx.make_data(m).replace(qpos=q, qvel=v))
+        wd = wenv._warp.from_jax(wenv._warp.task_model(t), d)
+        return jenv._touch(d), wenv._touch(wd)
+
+    fj, fw = jax.device_get(jax.jit(jax.vmap(flags))(tp, jnp.asarray(qp), jnp.asarray(qv)))
+    assert fj.sum() > 10  # the trajectories do touch things
+    np.testing.assert_array_equal(fw, fj)
+
+
+@needs_warp
+def test_warp_expert_rollout_matches_jax(scene, expert_states):
+    from mjx_cf.evaluate.check import expert_trajectories
+
+    *_, jm = expert_states
+    wm, *_ = expert_trajectories(scene, [SUITE[0], SUITE[6]], 1, 0, snapshot_every=10, impl="warp")
+    np.testing.assert_array_equal(wm.faithful_success, jm.faithful_success)
+    np.testing.assert_array_equal(wm.first_touched, jm.first_touched)
