@@ -26,36 +26,20 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from benchmarks._common import Report, parse_ints
+from mjx_cf.env import warp_backend as W
 from mjx_cf.env.env import Env
 from mjx_cf.scenes import compile as C
 from mjx_cf.scenes import gripper
 from mjx_cf.scenes.registry import get_suite
 
 ACTION = (0.3, -0.2, -0.4, 0.0, 0.0, 0.1, 0.5)
-# the model fields `compile.task_model` sets per trial
-TASK_FIELDS = (
-    "geom_size",
-    "geom_pos",
-    "geom_rbound",
-    "geom_aabb",
-    "body_mass",
-    "body_inertia",
-    "body_pos",
-    "body_quat",
-)
 
 
 def task_fields(task, impl: str) -> dict:
-    """One trial's model fields for `impl` (Warp holds geom_aabb as [ngeom, 2, 3], JAX as [ngeom, 6])."""
-    f = {k: getattr(task, k) for k in TASK_FIELDS}
+    """One trial's model fields (`compile.task_model`'s) in `impl`'s layout."""
     if impl == "warp":
-        f["geom_aabb"] = f["geom_aabb"].reshape(-1, 2, 3)
-    return f
-
-
-# Warp computes the poses of bodies welded to the world (the fixtures) when its data is made, not
-# in `forward`; a task that moves a fixture (batched body_pos) hands them over from the JAX reset
-STATIC_POSE_FIELDS = ("xpos", "xquat", "xmat", "xipos", "ximat", "geom_xpos", "geom_xmat")
+        return W.task_fields(task)
+    return {k: getattr(task, k) for k in W.TASK_FIELDS}
 
 
 def capacities(scene: C.Scene) -> tuple[int, int]:
@@ -85,7 +69,7 @@ def rollout_fn(scene: C.Scene, impl: str, batch: int, steps: int):
         m = base.replace(**task_fields(task, impl))
         d = make_data().replace(qpos=start.qpos, ctrl=start.ctrl)
         if impl == "warp":
-            d = d.replace(**{k: getattr(start, k) for k in STATIC_POSE_FIELDS})
+            d = d.replace(**{k: getattr(start, k) for k in W.STATIC_POSE_FIELDS})
         d = mjx.forward(m, d)
 
         def control(d, _):

@@ -45,6 +45,13 @@ TASK_FIELDS = (
 )
 
 
+def task_fields(task) -> dict:
+    """One trial's model fields in Warp's layout (`compile.task_model`'s fields)."""
+    f = {k: getattr(task, k) for k in TASK_FIELDS}
+    f["geom_aabb"] = f["geom_aabb"].reshape(-1, 2, 3)
+    return f
+
+
 class WarpUnavailableError(ImportError):
     """warp-lang is not installed (the JAX backend needs nothing more)."""
 
@@ -140,9 +147,7 @@ class WarpPhysics:
         )
 
     def task_model(self, task) -> mjx.Model:
-        f = {k: getattr(task, k) for k in TASK_FIELDS}
-        f["geom_aabb"] = f["geom_aabb"].reshape(-1, 2, 3)
-        return self.model.replace(**f)
+        return self.model.replace(**task_fields(task))
 
     def from_jax(self, m: mjx.Model, jd: mjx.Data) -> mjx.Data:
         """One trial's Warp data from a JAX-backend data after its forward; runs Warp's forward.
