@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     # Warp's contact pool is sized for the batch: one env per batch size
     rows = [
         bench_mjx(
-            Env(scene, impl=args.impl, warp_worlds=b if args.impl == "warp" else 0),
+            Env(scene, impl=args.impl, warp_worlds=b),
             params,
             b,
             args.steps,

@@ -81,7 +81,9 @@ class Env:
     scene: Scene
     substeps: int = SUBSTEPS
     impl: str = "jax"
-    warp_worlds: int = 0  # impl="warp": trials per vmapped call (sizes Warp's contact pool)
+    warp_worlds: int = (
+        0  # trials per vmapped call: sizes Warp's contact pool (impl="jax" ignores it)
+    )
 
     def __post_init__(self):
         if self.impl not in ("jax", "warp"):

@@ -31,7 +31,7 @@ def expert_trajectories(
     impl: str = "jax",
 ):
     """Runs the expert on every task x trial; returns (metrics, qpos, qvel snapshots, task index)."""
-    env = Env(scene, impl=impl, warp_worlds=len(tasks) * trials if impl == "warp" else 0)
+    env = Env(scene, impl=impl, warp_worlds=len(tasks) * trials)
     params = sc_compile.stack_params(
         [sc_compile.task_params(scene, t, i) for i, t in enumerate(tasks)]
     )
