@@ -52,7 +52,7 @@ def rollout_fn(scene: C.Scene, impl: str, batch: int, steps: int):
     """jit(vmap) of: start from a reset's data (JAX backend), forward, `steps` control steps;
     returns the final qpos."""
     ncon, njmax = capacities(scene)
-    base = scene.mjx_model if impl == "jax" else mjx.put_model(scene.mj_model, impl=impl)
+    base = scene.mjx_model if impl == "jax" else W.put_model(scene.mj_model)
 
     def make_data():
         if impl == "jax":

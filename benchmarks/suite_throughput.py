@@ -50,6 +50,9 @@ def main(argv=None) -> int:
     ap.add_argument("--replan", type=int, default=4)
     ap.add_argument("--compile-threads", type=int, default=1, help="compile the units on N threads")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--impl", default="jax", choices=("jax", "warp"), help="physics (warp: needs warp-lang)"
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     suites = B.parse_suites(args.suites)
@@ -68,13 +71,16 @@ def main(argv=None) -> int:
     for u in units:
         apply, params = guided_apply_for(u, "final", "constant")
         cfg = rollout_cfg(u.batch.max_steps)
+        size = min(args.chunk_size, len(u.batch.task_index))
         ev = Evaluator(
-            u.batch, cfg, apply, seed=args.seed, tokens=u.batch.tokens_for(u.cond.config)
-        )
-        prepared.append((u, ev, params, min(args.chunk_size, len(u.batch.task_index))))
+            u.batch, cfg, apply, seed=args.seed, tokens=u.batch.tokens_for(u.cond.config),
+            impl=args.impl, chunk_size=size, num_devices=1 if args.impl == "warp" else None,
+        )  # fmt: skip
+        prepared.append((u, ev, params, size))
     print(
         f"# suite_throughput: {', '.join(suites)}; {len(units)} compiled units, {args.trials} trials/task, "
-        f"CAG-{args.guidance} {args.head} omega {args.omega}, device {rep['device']} (setup {setup_s:.1f} s)"
+        f"CAG-{args.guidance} {args.head} omega {args.omega}, physics {args.impl}, "
+        f"device {rep['device']} (setup {setup_s:.1f} s)"
     )
     # compile every unit ahead of its first call
     compiled, compile_wall, log = B.compile_all(

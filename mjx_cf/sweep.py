@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"sweep: {len(units)} units, {total_chunks} chunks ({len(pending)} to run), "
             f"omega {list(sweep.omega)}, suites {list(sweep.suites)}, {sweep.trials} trials/task, "
-            f"device {jax.devices()[0].device_kind}"
+            f"device {jax.devices()[0].device_kind}, physics {sweep.impl}"
         )
         for line in sweep_lib.truncated_instructions(units):
             print(line)
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     stats = sweep_lib.run(
         units, pending, store.write_chunk if primary else discard, sweep.chunk_size, sweep.seed,
         _rollout_cfg(sweep), flow_mode=sweep.flow_mode, schedule=sweep.schedule,
-        progress=progress,
+        progress=progress, impl=sweep.impl,
     )  # fmt: skip
     bar.close()
     if not primary:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from mjx_cf import distributed
+from mjx_cf.env import warp_backend
 from mjx_cf.guidance.cag import (
     FLOW_MODES,
     GUIDANCE_VARIANTS,
@@ -48,6 +49,9 @@ from mjx_cf.metrics.io import (
 DEFAULT_RANGE_POINTS = 6
 RUN_FILE = "run.json"
 CHUNK_DIR = "chunks"
+IMPLS = ("jax", "warp")
+# run-config keys added after runs were made: a stored run without one ran with this value
+CONFIG_DEFAULTS = {"impl": "jax"}
 _CHUNK_RE = re.compile(r"^chunk_(\d{5,})\.json$")
 
 OMEGA_HELP = f"""\
@@ -255,6 +259,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="cap every task's horizon (default: each task's LIBERO horizon); for smoke runs",
     )
+    p.add_argument(
+        "--impl",
+        default="jax",
+        help="physics: jax (MJX's JAX backend, default) or warp (MuJoCo Warp, one GPU; needs "
+        "warp-lang: pip install -e '.[warp]'); each chunk is one Warp call",
+    )
     dist = p.add_argument_group(
         "multi-process runs",
         "start the same command once per process (per host, or several on one host); process 0 "
@@ -311,6 +321,7 @@ class SweepArgs:
         replan: actions executed per policy chunk before the next query.
         wait_steps: no-op steps before the policy starts (objects settle).
         max_steps: cap on every task's horizon (None: each task's LIBERO horizon).
+        impl: the physics, ``'jax'`` or ``'warp'`` (``Env``'s).
         out: run directory.
         resume: continue an existing run.
         overwrite: replace an existing run.
@@ -333,6 +344,7 @@ class SweepArgs:
     replan: int
     wait_steps: int
     max_steps: int | None
+    impl: str
     out: Path
     resume: bool
     overwrite: bool
@@ -342,7 +354,7 @@ class SweepArgs:
         """The keys that define the run (stored in run.json, compared on --resume)."""
         keys = (
             "omega suites trials guidance policy prior heads flow_mode schedule omega_start "
-            "schedule_reverse seed chunk_size replan wait_steps max_steps"
+            "schedule_reverse seed chunk_size replan wait_steps max_steps impl"
         ).split()
         return to_jsonable({k: getattr(self, k) for k in keys})
 
@@ -391,7 +403,7 @@ def check_out_dir(out: Path, config: Mapping[str, Any], resume: bool, overwrite:
             )
         return "fresh"
     try:
-        stored = read_json(run_file)["config"]
+        stored = {**CONFIG_DEFAULTS, **read_json(run_file)["config"]}
     except (OSError, ValueError, KeyError, TypeError) as e:
         if overwrite:
             return "overwrite"
@@ -469,6 +481,18 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
         raise SweepArgError(f"--wait-steps {args.wait_steps} must be >= 0.")
     if args.max_steps is not None and args.max_steps < 1:
         raise SweepArgError(f"--max-steps {args.max_steps} must be >= 1 (or left out).")
+    impl = getattr(args, "impl", "jax")
+    if impl not in IMPLS:
+        raise SweepArgError(f"Unknown --impl {impl!r}.{_close(impl, IMPLS)} Choose jax or warp.")
+    if impl == "warp":
+        try:
+            warp_backend.require_warp()
+        except warp_backend.WarpUnavailableError as e:
+            raise SweepArgError(f"--impl warp: {e}") from None
+        if getattr(args, "coordinator", None) is not None:
+            raise SweepArgError(
+                "--impl warp runs on one device; drop --coordinator or use --impl jax."
+            )
     paths = {}
     for flag in ("policy", "prior"):
         value = getattr(args, flag)
@@ -497,6 +521,7 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
         replan=int(args.replan),
         wait_steps=int(args.wait_steps),
         max_steps=None if args.max_steps is None else int(args.max_steps),
+        impl=impl,
         out=Path(args.out),
         resume=bool(args.resume),
         overwrite=bool(args.overwrite),

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from mjx_cf.env.env import ActionError, Env
 from mjx_cf.evaluate.rollout import RolloutConfig, make_expert_rollout
@@ -114,6 +115,37 @@ def test_step_parity_with_c_mujoco(scene, vreset, vstep, params):
             for _ in range(C.SUBSTEPS):
                 mujoco.mj_step(m, d)
         np.testing.assert_allclose(np.asarray(s.data.qpos[i]), d.qpos, atol=2e-3)
+
+
+def test_host_model_free_fall_at_g_with_task_masses(scene, params):
+    """The C reference carries each task's masses into the mass matrix: every object held in the
+    air accelerates at g, also those whose task mass is not the bucket's compiled one (C MuJoCo
+    builds a free object's mass matrix from compile-time constants; stale, a half-mass object
+    fell at g / 2). The JAX backend's qM diagonal holds the same task masses."""
+    host = jax.tree.map(np.asarray, params)
+    changed = 0
+    for i in range(len(TASKS)):
+        task = _one(host, i)
+        m = host_model(scene, task)
+        d = mujoco.MjData(m)
+        for k in range(scene.num_slots):  # a row of objects 0.5 m above the table, apart
+            adr = scene.slot_qpos[k]
+            d.qpos[adr : adr + 7] = [0.3 * k - 0.6, 0.35, 0.5, 1, 0, 0, 0]
+        mujoco.mj_forward(m, d)
+        slot_bodies = set(np.asarray(scene.slot_body).tolist())
+        touching = {int(m.geom_bodyid[g]) for c in d.contact[: d.ncon] for g in (c.geom1, c.geom2)}
+        assert not touching & slot_bodies, "an object held in the air is in contact"
+        for k in range(scene.num_slots):
+            body = scene.slot_body[k]
+            changed += not np.isclose(task.body_mass[body], scene.mj_model.body_mass[body])
+            z_dof = m.jnt_dofadr[m.body_jntadr[body]] + 2
+            np.testing.assert_allclose(d.qacc[z_dof], -9.81, rtol=1e-6, err_msg=f"slot {k}")
+    assert changed, "no task here changes an object's mass: the check would not test anything"
+    mj = C.task_model(scene, _one(params, 0))  # the JAX backend's mass matrix at qpos0
+    jd = mjx.crb(mj, mjx.com_pos(mj, mjx.kinematics(mj, mjx.make_data(mj))))
+    diag = np.diag(np.asarray(mjx.full_m(mj, jd)))
+    z = [m.jnt_dofadr[m.body_jntadr[b]] for b in scene.slot_body]
+    np.testing.assert_allclose(diag[z], _one(host, 0).body_mass[scene.slot_body], rtol=1e-5)
 
 
 def test_touch_flags_on_hand_built_states(scene, params):

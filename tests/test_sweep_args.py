@@ -1,5 +1,6 @@
 """Omega grammar, argument validation (every error path), --out handling and chunk resume."""
 
+import importlib.util
 import json
 import math
 import os
@@ -19,6 +20,7 @@ from mjx_cf.sweep_args import (
     validate_args,
 )
 
+HAS_WARP = importlib.util.find_spec("warp") is not None
 SUITES = ["libero_cf_spatial", "libero_cf_object", "libero_cf_long", "libero_spatial"]
 
 
@@ -130,9 +132,21 @@ def test_defaults_and_normalization(tmp_path):
         (["--omega", "3:1"], "inverted"),
         (["--policy", "/nonexistent/ckpt"], "--policy '/nonexistent/ckpt' does not exist"),
         (["--resume", "--overwrite"], "contradict"),
+        (["--impl", "wrap"], "Did you mean 'warp'"),
     ],
 )
 def test_validation_errors(tmp_path, argv, message):
+    with pytest.raises(SweepArgError, match=message):
+        validate_args(parse(tmp_path, *argv), SUITES)
+    assert not (tmp_path / "run").exists()
+
+
+def test_impl_warp_refusals(tmp_path):
+    """--impl warp names its fix: the missing warp-lang, or a multi-process run."""
+    if HAS_WARP:
+        argv, message = ["--impl", "warp", "--coordinator", "auto"], "drop --coordinator"
+    else:
+        argv, message = ["--impl", "warp"], r"pip install warp-lang==1.18.0"
     with pytest.raises(SweepArgError, match=message):
         validate_args(parse(tmp_path, *argv), SUITES)
     assert not (tmp_path / "run").exists()
@@ -220,6 +234,22 @@ def test_out_dir_refusals(tmp_path):
     )
     with pytest.raises(SweepArgError, match="refusing to delete"):
         ChunkStore(foreign).clear()
+
+
+def test_run_without_impl_key_resumes_as_jax(tmp_path):
+    """A run made before --impl existed (no "impl" in run.json) ran on the JAX backend."""
+    s = validate_args(parse(tmp_path, "--omega", "0,1.5"), SUITES)
+    store = prepare_out_dir(s)
+    run_file = tmp_path / "run" / "run.json"
+    run = json.loads(run_file.read_text())
+    assert run["config"].pop("impl") == "jax"
+    run_file.write_text(json.dumps(run))
+    store.write_chunk(0, [])
+    resumed = validate_args(parse(tmp_path, "--omega", "0,1.5", "--resume"), SUITES)
+    assert resumed.out_state == "resume" and resumed.impl == "jax"
+    if HAS_WARP:
+        with pytest.raises(SweepArgError, match=r"differs in impl: impl: 'jax' -> 'warp'"):
+            validate_args(parse(tmp_path, "--omega", "0,1.5", "--resume", "--impl", "warp"), SUITES)
 
 
 def test_config_diff():

@@ -13,6 +13,7 @@ import importlib.util
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
@@ -99,3 +100,57 @@ def test_warp_expert_rollout_matches_jax(scene, expert_states):
     wm, *_ = expert_trajectories(scene, [SUITE[0], SUITE[6]], 1, 0, snapshot_every=10, impl="warp")
     np.testing.assert_array_equal(wm.faithful_success, jm.faithful_success)
     np.testing.assert_array_equal(wm.first_touched, jm.first_touched)
+
+
+def test_evaluator_on_warp_needs_a_chunk_size(scene):
+    """The sweep's Evaluator sizes Warp's contact pool for one chunk: without one it says so
+    (before it needs warp-lang)."""
+    from mjx_cf.evaluate.rollout import RolloutConfig
+    from mjx_cf.evaluate.runner import Evaluator, make_trials
+
+    (batch,) = make_trials(SUITE[:1], 1, (1.0,))
+    with pytest.raises(ValueError, match="pass chunk_size"):
+        Evaluator(batch, RolloutConfig(max_steps=4), None, num_devices=1, impl="warp")
+
+
+@needs_warp
+def test_warp_spins_a_free_object_like_c_mujoco(scene):
+    """A bowl (anisotropic inertia) tumbling in the air at ~12 rad/s keeps its rotational energy
+    over one control step on Warp, as in C MuJoCo. With Warp's own implicit free-body step (off in
+    `warp_backend.put_model`) it changed by 4% here, and in a sweep trial a knocked-over bowl went
+    from 8 to 220 rad/s within one control step, then NaN."""
+    from mjx_cf.grounding.parity import host_model
+
+    host = jax.tree.map(np.asarray, C.task_params(scene, SUITE[14], 14))
+    task = jax.tree.map(jnp.asarray, host)
+    k = 1  # the bowl's slot in this task (0.095 x 0.095 x 0.05, five boxes)
+    body = scene.slot_body[k]
+    assert not np.allclose(*host.body_inertia[body][[0, 2]])  # not isotropic
+    m = host_model(scene, host)
+    d = mujoco.MjData(m)
+    for s in range(scene.num_slots):  # every object 0.6 m up and apart, the gripper away
+        adr = scene.slot_qpos[s]
+        d.qpos[adr : adr + 7] = [0.3 * s - 0.6, 0.35, 0.6, 1, 0, 0, 0]
+    dof = m.jnt_dofadr[m.body_jntadr[body]]
+    d.qvel[dof + 3 : dof + 6] = [-9.26, 2.52, 8.0]  # body-frame angular velocity
+    q0, v0 = d.qpos.copy(), d.qvel.copy()
+    for _ in range(C.SUBSTEPS):
+        mujoco.mj_step(m, d)
+
+    wenv = Env(scene, impl="warp", warp_worlds=1)
+
+    def run(_):
+        jm = C.task_model(scene, task)
+        jd = mjx.forward(jm, mjx.make_data(jm).replace(qpos=jnp.asarray(q0), qvel=jnp.asarray(v0)))
+        wm = wenv._warp.task_model(task)
+        wd = wenv._warp.from_jax(wm, jd)
+        wd, _ = jax.lax.scan(lambda x, _: (mjx.step(wm, x), None), wd, None, length=C.SUBSTEPS)
+        return wd.qvel
+
+    wv = np.asarray(jax.jit(jax.vmap(run))(jnp.zeros(1))[0])
+    inertia = host.body_inertia[body]
+    energy = lambda w: float(np.sum(inertia * w**2))  # noqa: E731
+    e0 = energy(v0[dof + 3 : dof + 6])
+    assert abs(energy(d.qvel[dof + 3 : dof + 6]) / e0 - 1) < 1e-2  # C MuJoCo keeps it
+    assert abs(energy(wv[dof + 3 : dof + 6]) / e0 - 1) < 1e-2
+    np.testing.assert_allclose(wv[dof : dof + 6], d.qvel[dof : dof + 6], atol=0.05)

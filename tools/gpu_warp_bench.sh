@@ -8,7 +8,9 @@
 # while the machine is warm; `--stage` unpacks mujoco into /tmp/site and copies each part to /tmp:
 #   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 SHA256
 #   call 1, carry [.warp/mj.tar.xz, .warp/q0]:  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
-#   call 2, carry [.warp/q1, .warp/SHA256]:     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && bash tools/gpu_warp_bench.sh OUT DEADLINE_S [BATCHES] [STEPS]
+#   call 2, carry [.warp/q1, .warp/SHA256]:     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && bash tools/gpu_warp_bench.sh OUT 590 [BATCHES] [STEPS]
+# (a cold Warp kernel cache costs ~3 min of compile; call 2 leaves OUT/kcache.tar.xz when it is under
+# 40 MB: save it as .warp/kcache.tar.xz and carry it in call 1, whose --stage unpacks it)
 set -u
 untar() { python3 -c "import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2], filter='data')" "$1" "$2"; }
 if [ "${1:-}" = "--pack" ]; then
@@ -28,6 +30,7 @@ if [ "${1:-}" = "--stage" ]; then
   if [ -f .warp/mj.tar.xz ]; then mkdir -p /tmp/site && untar .warp/mj.tar.xz /tmp/site || exit 1; fi
   for p in .warp/q*; do [ -f "$p" ] && cp "$p" /tmp/w_"$(basename "$p")"; done
   [ -f .warp/SHA256 ] && cp .warp/SHA256 /tmp/w_SHA256
+  if [ -f .warp/kcache.tar.xz ]; then mkdir -p "$HOME/.cache/warp" && untar .warp/kcache.tar.xz "$HOME/.cache/warp"; fi
   ls -l /tmp/w_* 2>/dev/null; exit 0
 fi
 OUT=${1:?out}; DEADLINE=${2:-300}; BATCHES=${3:-4096,16384}; STEPS=${4:-20}
@@ -46,8 +49,13 @@ run() {  # run NAME SECONDS ARGS...: one benchmark under what is left of DEADLIN
   echo "exit $?"; grep -v -i "overflow\|To disable\|^Module\|iterations limit" "/tmp/$n.log" | tail -n 20
   echo "overflow warnings: $(grep -c -i 'overflow' "/tmp/$n.log")"; cp "/tmp/$n.log" "$OUT/"
 }
-# the issue-2 metric first: the env (touch flags, predicates) on Warp physics; then the physics
-# alone with both backends in one process (the same-call JAX baseline)
-run env_throughput 170 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 --json "$OUT/env_throughput_warp.json"
-run physics_backends 200 --batches "${BATCHES%%,*}" --steps "$STEPS" --json "$OUT/physics_backends.json"
+# the physics alone with both backends in one process first (the same-call JAX baseline; on a
+# fresh machine it also pays Warp's CUDA kernel compile, >= 170 s cold on an H200, 2026-12-20,
+# and fills the kernel cache); then the issue-2 metric: the env (touch sensors, predicates) on
+# Warp physics, with what is left
+run physics_backends 260 --batches "${BATCHES%%,*}" --steps "$STEPS" --json "$OUT/physics_backends.json"
+run env_throughput 400 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 --json "$OUT/env_throughput_warp.json"
+# the compiled kernels, for a later session to carry as .warp/kcache.tar.xz (if small enough)
+tar -C "$HOME/.cache/warp" -cJf /tmp/kcache.tar.xz . 2>/dev/null && ls -l /tmp/kcache.tar.xz \
+  && [ "$(stat -c %s /tmp/kcache.tar.xz)" -lt 40000000 ] && cp /tmp/kcache.tar.xz "$OUT/"
 ls -l "$OUT"

@@ -14,6 +14,14 @@ Two things differ from the JAX backend, both handled here:
 - **Warp poses the bodies welded to the world (the fixtures) when its data is made, not in
   `forward`**, and a task moves them (batched `body_pos`). `from_jax` hands their poses over from
   the JAX reset's data, and they stay put: nothing moves a welded body.
+- **Free objects are integrated like the JAX backend and C MuJoCo's implicitfast**, without
+  Warp's extra implicit step for free bodies (`forward.implicit_free_body`, which adds the
+  gyroscopic bias derivative): with it, a tumbling object whose inertia is not isotropic (a
+  knocked-over bowl, 10 rad/s) gained rotational energy in free flight, 8 -> 220 rad/s within one
+  control step, then went NaN, where C MuJoCo from the same state conserves it (5 of 30 CF-Spatial
+  sweep trials on this CPU). `build` gives Warp an empty free-body list, so free bodies take the
+  same path as every other dof (mass matrix minus timestep x damping/actuator derivatives); from
+  that state Warp then matches C MuJoCo to 4e-4 over 10 physics steps.
 
 Capacities: Warp's contacts are one pool for all the trials of a vmapped call, sized when its
 data is made (inside the vmap, in `from_jax`): `Env(scene, impl="warp", warp_worlds=N)` sizes it
@@ -54,6 +62,15 @@ def task_fields(task) -> dict:
 
 class WarpUnavailableError(ImportError):
     """warp-lang is not installed (the JAX backend needs nothing more)."""
+
+
+def put_model(mj_model: mujoco.MjModel) -> mjx.Model:
+    """`mjx.put_model(mj_model, impl="warp")` with free bodies integrated like C MuJoCo's and the
+    JAX backend's implicitfast: no separate implicit free-body step (see the module docstring)."""
+    require_warp()
+    model = mjx.put_model(mj_model, impl="warp")
+    impl = model._impl.replace(body_freeadr=np.zeros(0, model._impl.body_freeadr.dtype))
+    return model.replace(_impl=impl)
 
 
 def require_warp() -> None:
@@ -138,7 +155,7 @@ class WarpPhysics:
         _, targets = touch_bodies(scene)
         return cls(
             mj_model=mj,
-            model=mjx.put_model(mj, impl="warp"),
+            model=put_model(mj),
             worlds=worlds,
             contacts_per_world=int(jd._impl.contact.dist.shape[0]),
             njmax=int(jd._impl.efc_J.shape[0]),

@@ -131,12 +131,30 @@ class Evaluator:
         expert_row: int | None = None,
         num_devices: int | None = None,
         tokens: np.ndarray | None = None,
+        impl: str = "jax",
+        chunk_size: int | None = None,
     ):
+        """`impl` picks the physics (`Env`'s). MuJoCo Warp ("warp") sizes its contact pool for
+        the trials of one call, so it needs `chunk_size` (every chunk then runs at that size) and
+        runs on one device."""
         self.batch = batch
         self.seed = seed
-        env = Env(batch.scene)
         self.sharding = trials_sharding(num_devices)
         self.num_devices = self.sharding.mesh.devices.size
+        self.warp_worlds = 0
+        if impl == "warp":
+            if self.num_devices != 1:
+                raise ValueError(
+                    f"impl='warp' runs on one device; {self.num_devices} are visible: pass "
+                    "num_devices=1 (or set CUDA_VISIBLE_DEVICES), or use impl='jax' to shard"
+                )
+            if chunk_size is None or chunk_size < 1:
+                raise ValueError(
+                    "impl='warp' sizes its contact pool for one chunk of trials: pass chunk_size"
+                )
+            self.warp_worlds = self.padded_size(chunk_size)
+        env = Env(batch.scene, impl=impl, warp_worlds=self.warp_worlds)
+        self.impl = env.impl
         params_all = batch.params
         # the instructions at the policy's token length (`TrialBatch.tokens_for`)
         tokens_all = jnp.asarray(batch.tokens if tokens is None else tokens)
@@ -163,11 +181,20 @@ class Evaluator:
         """The compiled batch size of a chunk: chunk_size rounded up to the device count."""
         return -(-chunk_size // self.num_devices) * self.num_devices
 
+    def _size(self, chunk_size: int) -> int:
+        size = self.padded_size(chunk_size)
+        if self.warp_worlds and size != self.warp_worlds:
+            raise ValueError(
+                f"this Evaluator's Warp physics was sized for chunks of {self.warp_worlds} trials, "
+                f"not {size}: make one Evaluator per chunk size (chunk_size={size})"
+            )
+        return size
+
     def compile(self, policy_params, chunk_size: int) -> float:
         """Compiles the chunk program ahead of time (thread-safe: a sweep compiles its programs
         in parallel threads); returns the seconds it took."""
         t0 = time.time()
-        size = self.padded_size(chunk_size)
+        size = self._size(chunk_size)
         specs = [
             jax.ShapeDtypeStruct((size,), dt, sharding=self.sharding)
             for dt in (jnp.int32, jnp.int32, jnp.float32)
@@ -183,7 +210,9 @@ class Evaluator:
         """
         b = self.batch
         n = len(sel)
-        size = self.padded_size(chunk_size)
+        size = self._size(chunk_size)
+        if n > size:
+            raise ValueError(f"{n} trials do not fit a chunk of {size}")
         pad = np.concatenate([sel, np.full(size - n, sel[-1])])
         om = b.omega if omega is None else np.asarray(omega, np.float32)
         if om.shape != b.omega.shape:

@@ -234,6 +234,7 @@ def run(
     progress=None,
     compile_workers: int | None = None,
     evaluators: dict | None = None,
+    impl: str = "jax",
 ) -> dict:
     """Runs the pending chunks of every unit; returns timing stats.
 
@@ -243,7 +244,7 @@ def run(
 
     Every program the pending chunks need is built first and compiled ahead of time in parallel
     threads (`compile_workers`, default: the host's cores, at most 8; XLA compiles release the
-    GIL), then the chunks run in plan order.
+    GIL), then the chunks run in plan order. `impl` is the physics ("jax" or "warp", `Env`'s).
     """
     stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0, "compile_seconds": 0.0}
     evaluators = {} if evaluators is None else evaluators
@@ -256,15 +257,17 @@ def run(
         if not todo:
             continue
         apply, params = guided_apply_for(unit, flow_mode, schedule)
-        key = (id(unit.batch), unit.head, program_of(unit.guidance), unit.cond.config)
+        key = (id(unit.batch), unit.head, program_of(unit.guidance), unit.cond.config, impl)
         ev = evaluators.get(key)
+        size = min(chunk_size, len(unit.batch.task_index))
         if ev is None:
             tokens = unit.batch.tokens_for(unit.cond.config)
             ev = Evaluator(
-                unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed, tokens=tokens
-            )
+                unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed, tokens=tokens,
+                impl=impl, chunk_size=size, num_devices=1 if impl == "warp" else None,
+            )  # fmt: skip
             evaluators[key] = ev
-            to_compile.append((ev, params, min(chunk_size, len(unit.batch.task_index))))
+            to_compile.append((ev, params, size))
         work.append((unit, todo, ev, params))
     t0 = time.time()
     workers = compile_workers or min(8, os.cpu_count() or 1)
@@ -278,9 +281,7 @@ def run(
             k = c - unit.first_chunk
             sel = np.arange(k * chunk_size, min((k + 1) * chunk_size, n))
             t0 = time.time()
-            metrics = ev.run_chunk(
-                params, sel, min(chunk_size, n)
-            )  # one shape per unit: one compile
+            metrics = ev.run_chunk(params, sel, min(chunk_size, n))  # one shape per unit
             dt = time.time() - t0
             extra = {"head": unit.head, "guidance": unit.guidance}
             recs = records(unit.batch, sel, metrics, extra)

@@ -49,6 +49,16 @@ def host_model(scene: Scene, task: TaskParams) -> mujoco.MjModel:
     # was compiled, i.e. for the bucket's nominal geometry: a task's larger object (a mug in a slot
     # compiled for a cookie box) would lose its contacts. MJX has no midphase.
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    # C MuJoCo builds the mass matrix of a "simple" body (a free object) from dof_M0 and divides
+    # subtree centres of mass by body_subtreemass, constants computed at compile time for the
+    # bucket's nominal masses: left stale, an object of half the nominal mass falls at g / 2.
+    # MJX (both backends) computes them from body_mass at run time, so recompute these two. The
+    # other mass-derived constants (body/dof_invweight0, which scale contact softness) stay the
+    # compiled ones, as in the MJX models.
+    fresh = m.__copy__()
+    mujoco.mj_setConst(fresh, mujoco.MjData(fresh))
+    m.dof_M0[:] = fresh.dof_M0
+    m.body_subtreemass[:] = fresh.body_subtreemass
     return m
 
 
