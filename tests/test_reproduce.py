@@ -11,6 +11,7 @@ so its tests are `slow` (`pytest -m slow tests/test_reproduce.py`).
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 import re
@@ -152,6 +153,19 @@ def test_unknown_preset_is_one_clear_error_and_writes_nothing(tmp_path, capsys):
     assert cli.main(["--preset", "quik", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "Did you mean 'quick'" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "impl,message",
+    [("wrap", "Unknown --impl 'wrap'")]
+    + ([] if importlib.util.find_spec("warp") else [("warp", "pip install warp-lang==1.18.0")]),
+)
+def test_bad_impl_is_one_clear_error_and_writes_nothing(tmp_path, capsys, impl, message):
+    out = tmp_path / "r"
+    assert cli.main(["--preset", "tiny", "--out", str(out), "--impl", impl]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
     assert not out.exists()
 
 

@@ -49,12 +49,12 @@ run() {  # run NAME SECONDS ARGS...: one benchmark under what is left of DEADLIN
   echo "exit $?"; grep -v -i "overflow\|To disable\|^Module\|iterations limit" "/tmp/$n.log" | tail -n 20
   echo "overflow warnings: $(grep -c -i 'overflow' "/tmp/$n.log")"; cp "/tmp/$n.log" "$OUT/"
 }
-# the physics alone with both backends in one process first (the same-call JAX baseline; on a
-# fresh machine it also pays Warp's CUDA kernel compile, >= 170 s cold on an H200, 2026-12-20,
-# and fills the kernel cache); then the issue-2 metric: the env (touch sensors, predicates) on
-# Warp physics, with what is left
-run physics_backends 260 --batches "${BATCHES%%,*}" --steps "$STEPS" --json "$OUT/physics_backends.json"
-run env_throughput 400 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 --json "$OUT/env_throughput_warp.json"
+# the issue-2 metric first: the env (touch sensors, predicates) on Warp physics; on a fresh
+# machine it pays Warp's CUDA kernel compile (> 170 s cold on an H200, 2026-12-20) and fills the
+# kernel cache; then the physics alone with both backends in one process (the same-call JAX
+# baseline; measured at batch 4096 on 2026-12-20), with what is left
+run env_throughput 420 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 --json "$OUT/env_throughput_warp.json"
+run physics_backends 200 --batches "$BATCHES" --steps "$STEPS" --json "$OUT/physics_backends.json"
 # the compiled kernels, for a later session to carry as .warp/kcache.tar.xz (if small enough)
 tar -C "$HOME/.cache/warp" -cJf /tmp/kcache.tar.xz . 2>/dev/null && ls -l /tmp/kcache.tar.xz \
   && [ "$(stat -c %s /tmp/kcache.tar.xz)" -lt 40000000 ] && cp /tmp/kcache.tar.xz "$OUT/"

@@ -35,6 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the reproduction in --out")
     p.add_argument("--overwrite", action="store_true", help="replace what --out holds")
     p.add_argument(
+        "--impl",
+        default="jax",
+        help="physics: jax (default) or warp (MuJoCo Warp, one GPU; pip install -e '.[warp]')",
+    )
+    p.add_argument(
         "--max-minutes",
         type=float,
         default=None,
@@ -70,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
             command=metrics_io.command_line("mjx_cf.reproduce", argv),
             log=lambda s: tqdm.write(s),
             progress=progress,
+            impl=args.impl,
         )
     except (PresetError, PolicyLoadError, SweepArgError, ReproduceError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -24,7 +24,7 @@ from mjx_cf.guidance.cag import SINGLE_BRANCH_VARIANTS
 from mjx_cf.metrics.io import describe_device
 from mjx_cf.reproduce.experiments import PlannedSpec, split_of
 from mjx_cf.reproduce.presets import Preset
-from mjx_cf.sweep_args import ChunkStore, config_diff
+from mjx_cf.sweep_args import CONFIG_DEFAULTS, ChunkStore, config_diff
 
 SWEEP_DIR = "sweeps"
 
@@ -54,7 +54,9 @@ def open_stores(out: Path, planned: Sequence[PlannedSpec], run_config: dict) -> 
         config = spec_config(ps, run_config)
         stored = store.read_run()
         if stored is not None:
-            diff = config_diff(stored["config"], config)
+            old = dict(stored["config"])  # a sweep made before a key existed ran with its default
+            old["run"] = {**CONFIG_DEFAULTS, **old.get("run", {})}
+            diff = config_diff(old, config)
             if diff:
                 raise ReproduceError(
                     f"{store.root} holds a different sweep (differs in {', '.join(diff)}); "
@@ -100,6 +102,7 @@ def run_specs(
     deadline: float | None = None,
     progress: Callable[[int, float], None] | None = None,
     device: str | None = None,
+    impl: str = "jax",
 ) -> RunStats:
     """Runs every pending chunk of the planned sweeps (all in one global chunk numbering).
 
@@ -173,7 +176,7 @@ def run_specs(
             last[0] = time.time()
             sweep_lib.run(
                 wave, pending, write_chunk, cs, preset.seed, rollout_config(preset),
-                progress=progress,
+                progress=progress, impl=impl,
             )  # fmt: skip
         stats.complete = True
     except OutOfTime:

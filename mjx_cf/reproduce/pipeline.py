@@ -17,11 +17,12 @@ from typing import Any
 
 import jax
 
+from mjx_cf.env import warp_backend
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.metrics.io import command_line, describe_device
 from mjx_cf.reproduce import analysis, execute, experiments, report, tuning
 from mjx_cf.reproduce.presets import Preset, get_preset
-from mjx_cf.sweep_args import ChunkStore, check_out_dir
+from mjx_cf.sweep_args import IMPLS, ChunkStore, SweepArgError, check_out_dir
 
 COMPILE_CACHE = ".jax_cache"
 # time kept free at the end of a budgeted command for selection and the report
@@ -49,17 +50,23 @@ class Outcome:
     omega_star: dict[str, float] | None = None
 
 
-def run_config(preset: Preset, checkpoints: str | None) -> dict[str, Any]:
+def run_config(preset: Preset, checkpoints: str | None, impl: str = "jax") -> dict[str, Any]:
     """The configuration that defines a reproduction (stored in ``run.json``)."""
     return {
         "kind": "mjx_cf.reproduce",
         "preset": preset.config(),
         "checkpoints": "bundled" if checkpoints is None else os.path.abspath(checkpoints),
+        "impl": impl,
     }
 
 
 def check_inputs(
-    preset_name: str, out: str | os.PathLike, checkpoints: str | None, resume: bool, overwrite: bool
+    preset_name: str,
+    out: str | os.PathLike,
+    checkpoints: str | None,
+    resume: bool,
+    overwrite: bool,
+    impl: str = "jax",
 ) -> tuple[Preset, dict, str, dict]:
     """Checks everything before anything is written.
 
@@ -70,13 +77,20 @@ def check_inputs(
         presets.PresetError, sweep.PolicyLoadError, sweep_args.SweepArgError: one clear message.
     """
     preset = get_preset(preset_name)
+    if impl not in IMPLS:
+        raise SweepArgError(f"Unknown --impl {impl!r}: choose jax or warp.")
+    if impl == "warp":
+        try:
+            warp_backend.require_warp()
+        except warp_backend.WarpUnavailableError as e:
+            raise SweepArgError(f"--impl warp: {e}") from None
     if checkpoints is not None and not Path(checkpoints).is_dir():
         raise sweep_lib.PolicyLoadError(
             f"--checkpoints {checkpoints!r} is not a directory; give a directory laid out like "
             "mjx_cf/checkpoints (vla_l1, vla_dropout_l1, va_l1, va_lora_l1, ... per head)."
         )
     policies = experiments.load_policies(preset, checkpoints)
-    config = run_config(preset, checkpoints)
+    config = run_config(preset, checkpoints, impl)
     state = check_out_dir(Path(out), config, resume, overwrite)
     return preset, config, state, policies
 
@@ -102,6 +116,7 @@ def reproduce(
     command: str | None = None,
     log: Callable[[str], None] = print,
     progress: Callable[[int, float], None] | None = None,
+    impl: str = "jax",
 ) -> Outcome:
     """Runs (or continues) a reproduction in ``out``.
 
@@ -115,6 +130,7 @@ def reproduce(
         command: the command line, for the report.
         log: progress messages.
         progress: per-chunk callback (trials, seconds).
+        impl: the physics, ``'jax'`` or ``'warp'`` (``Env``'s; warp runs on one device).
 
     Returns:
         ``Outcome``.
@@ -125,7 +141,9 @@ def reproduce(
         execute.ReproduceError: a sweep directory inside ``out`` holds another sweep.
     """
     t0 = time.time()
-    preset, config, state, policies = check_inputs(preset_name, out, checkpoints, resume, overwrite)
+    preset, config, state, policies = check_inputs(
+        preset_name, out, checkpoints, resume, overwrite, impl
+    )
     out = Path(out)
     root = ChunkStore(out)
     if state == "overwrite":
@@ -137,7 +155,8 @@ def reproduce(
     deadline = None if max_seconds is None else t0 + max_seconds - REPORT_RESERVE_S
     device = describe_device()
     log(
-        f"reproduce: preset {preset.name}, out {out}, device {device['summary']}, JAX cache {cache}"
+        f"reproduce: preset {preset.name}, out {out}, device {device['summary']}, physics {impl}, "
+        f"JAX cache {cache}"
     )
 
     batches = experiments.canonical_batches(preset)
@@ -150,7 +169,7 @@ def reproduce(
     _log_plan(log, "phase 1", phase1, stores1)
     for line in sweep_lib.truncated_instructions([u for ps in phase1 for u in ps.units]):
         log("  " + line)
-    s1 = execute.run_specs(phase1, stores1, preset, deadline, progress, device["summary"])
+    s1 = execute.run_specs(phase1, stores1, preset, deadline, progress, device["summary"], impl)
     total = s1.chunks_total
     if not s1.complete:
         done = s1.chunks_done_before + s1.chunks_run
@@ -168,7 +187,7 @@ def reproduce(
     ]
     stores2 = execute.open_stores(out, phase2, config)
     _log_plan(log, "phase 2", phase2, stores2)
-    s2 = execute.run_specs(phase2, stores2, preset, deadline, progress, device["summary"])
+    s2 = execute.run_specs(phase2, stores2, preset, deadline, progress, device["summary"], impl)
     total += s2.chunks_total
     done = total - (s2.chunks_total - s2.chunks_done_before - s2.chunks_run)
     if not s2.complete:
