@@ -378,6 +378,17 @@ def config_diff(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     return sorted(k for k in set(old) | set(new) if old.get(k, object()) != new.get(k, object()))
 
 
+def check_impl(impl: str) -> None:
+    """Raises SweepArgError for an unknown physics backend, or warp without warp-lang."""
+    if impl not in IMPLS:
+        raise SweepArgError(f"Unknown --impl {impl!r}.{_close(impl, IMPLS)} Choose jax or warp.")
+    if impl == "warp":
+        try:
+            warp_backend.require_warp()
+        except warp_backend.WarpUnavailableError as e:
+            raise SweepArgError(f"--impl warp: {e}") from None
+
+
 def check_out_dir(out: Path, config: Mapping[str, Any], resume: bool, overwrite: bool) -> str:
     """Decides what to do with ``--out`` without writing anything.
 
@@ -482,17 +493,9 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
     if args.max_steps is not None and args.max_steps < 1:
         raise SweepArgError(f"--max-steps {args.max_steps} must be >= 1 (or left out).")
     impl = getattr(args, "impl", "jax")
-    if impl not in IMPLS:
-        raise SweepArgError(f"Unknown --impl {impl!r}.{_close(impl, IMPLS)} Choose jax or warp.")
-    if impl == "warp":
-        try:
-            warp_backend.require_warp()
-        except warp_backend.WarpUnavailableError as e:
-            raise SweepArgError(f"--impl warp: {e}") from None
-        if getattr(args, "coordinator", None) is not None:
-            raise SweepArgError(
-                "--impl warp runs on one device; drop --coordinator or use --impl jax."
-            )
+    check_impl(impl)
+    if impl == "warp" and getattr(args, "coordinator", None) is not None:
+        raise SweepArgError("--impl warp runs on one device; drop --coordinator or use --impl jax.")
     paths = {}
     for flag in ("policy", "prior"):
         value = getattr(args, flag)

@@ -158,7 +158,7 @@ def test_unknown_preset_is_one_clear_error_and_writes_nothing(tmp_path, capsys):
 
 @pytest.mark.parametrize(
     "impl,message",
-    [("wrap", "Unknown --impl 'wrap'")]
+    [("wrap", "Unknown --impl 'wrap'. Did you mean 'warp'")]
     + ([] if importlib.util.find_spec("warp") else [("warp", "pip install warp-lang==1.18.0")]),
 )
 def test_bad_impl_is_one_clear_error_and_writes_nothing(tmp_path, capsys, impl, message):

@@ -17,12 +17,11 @@ from typing import Any
 
 import jax
 
-from mjx_cf.env import warp_backend
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.metrics.io import command_line, describe_device
 from mjx_cf.reproduce import analysis, execute, experiments, report, tuning
 from mjx_cf.reproduce.presets import Preset, get_preset
-from mjx_cf.sweep_args import IMPLS, ChunkStore, SweepArgError, check_out_dir
+from mjx_cf.sweep_args import ChunkStore, check_impl, check_out_dir
 
 COMPILE_CACHE = ".jax_cache"
 # time kept free at the end of a budgeted command for selection and the report
@@ -77,13 +76,7 @@ def check_inputs(
         presets.PresetError, sweep.PolicyLoadError, sweep_args.SweepArgError: one clear message.
     """
     preset = get_preset(preset_name)
-    if impl not in IMPLS:
-        raise SweepArgError(f"Unknown --impl {impl!r}: choose jax or warp.")
-    if impl == "warp":
-        try:
-            warp_backend.require_warp()
-        except warp_backend.WarpUnavailableError as e:
-            raise SweepArgError(f"--impl warp: {e}") from None
+    check_impl(impl)
     if checkpoints is not None and not Path(checkpoints).is_dir():
         raise sweep_lib.PolicyLoadError(
             f"--checkpoints {checkpoints!r} is not a directory; give a directory laid out like "
