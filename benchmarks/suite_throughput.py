@@ -28,6 +28,7 @@ from benchmarks import _common as B
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.evaluate.runner import Evaluator, records
 from mjx_cf.evaluate.sweep import guided_apply_for, plan
+from mjx_cf.sweep_args import IMPLS
 
 FULL_TRIALS = 50
 
@@ -50,9 +51,7 @@ def main(argv=None) -> int:
     ap.add_argument("--replan", type=int, default=4)
     ap.add_argument("--compile-threads", type=int, default=1, help="compile the units on N threads")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument(
-        "--impl", default="jax", choices=("jax", "warp"), help="physics (warp: needs warp-lang)"
-    )
+    ap.add_argument("--impl", default="jax", choices=IMPLS, help="physics (warp: needs warp-lang)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     suites = B.parse_suites(args.suites)
@@ -74,7 +73,7 @@ def main(argv=None) -> int:
         size = min(args.chunk_size, len(u.batch.task_index))
         ev = Evaluator(
             u.batch, cfg, apply, seed=args.seed, tokens=u.batch.tokens_for(u.cond.config),
-            impl=args.impl, chunk_size=size, num_devices=1 if args.impl == "warp" else None,
+            impl=args.impl, chunk_size=size,
         )  # fmt: skip
         prepared.append((u, ev, params, size))
     print(

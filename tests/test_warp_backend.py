@@ -110,7 +110,9 @@ def test_evaluator_on_warp_needs_a_chunk_size(scene):
 
     (batch,) = make_trials(SUITE[:1], 1, (1.0,))
     with pytest.raises(ValueError, match="pass chunk_size"):
-        Evaluator(batch, RolloutConfig(max_steps=4), None, num_devices=1, impl="warp")
+        Evaluator(batch, RolloutConfig(max_steps=4), None, impl="warp")
+    with pytest.raises(ValueError, match="runs on one device"):
+        Evaluator(batch, RolloutConfig(max_steps=4), None, impl="warp", num_devices=2, chunk_size=4)
 
 
 @needs_warp
@@ -118,7 +120,7 @@ def test_warp_spins_a_free_object_like_c_mujoco(scene):
     """A bowl (anisotropic inertia) tumbling in the air at ~12 rad/s keeps its rotational energy
     over one control step on Warp, as in C MuJoCo. With Warp's own implicit free-body step (off in
     `warp_backend.put_model`) it changed by 4% here, and in a sweep trial a knocked-over bowl went
-    from 8 to 220 rad/s within one control step, then NaN."""
+    from 12.5 to 275 rad/s within one control step, then NaN."""
     from mjx_cf.grounding.parity import host_model
 
     host = jax.tree.map(np.asarray, C.task_params(scene, SUITE[14], 14))

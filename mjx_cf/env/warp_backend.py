@@ -17,11 +17,12 @@ Two things differ from the JAX backend, both handled here:
 - **Free objects are integrated like the JAX backend and C MuJoCo's implicitfast**, without
   Warp's extra implicit step for free bodies (`forward.implicit_free_body`, which adds the
   gyroscopic bias derivative): with it, a tumbling object whose inertia is not isotropic (a
-  knocked-over bowl, 10 rad/s) gained rotational energy in free flight, 8 -> 220 rad/s within one
-  control step, then went NaN, where C MuJoCo from the same state conserves it (5 of 30 CF-Spatial
-  sweep trials on this CPU). `build` gives Warp an empty free-body list, so free bodies take the
-  same path as every other dof (mass matrix minus timestep x damping/actuator derivatives); from
-  that state Warp then matches C MuJoCo to 4e-4 over 10 physics steps.
+  knocked-over bowl) gained rotational energy in free flight, |w| 12.5 -> 275 rad/s within one
+  control step, then went NaN, where C MuJoCo from the same state keeps 12.5 (one of the 5 of 30
+  CF-Spatial sweep trials that went NaN on this CPU). `put_model` gives Warp an empty free-body list, so free bodies take
+  the same path as every other dof (mass matrix minus timestep x damping/actuator derivatives);
+  from that state Warp then stays within 3.6e-4 of C MuJoCo over 10 physics steps
+  (docs/results/warp_cpu_2026-12-20/free_body_trace.py).
 
 Capacities: Warp's contacts are one pool for all the trials of a vmapped call, sized when its
 data is made (inside the vmap, in `from_jax`): `Env(scene, impl="warp", warp_worlds=N)` sizes it

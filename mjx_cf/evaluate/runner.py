@@ -136,17 +136,19 @@ class Evaluator:
     ):
         """`impl` picks the physics (`Env`'s). MuJoCo Warp ("warp") sizes its contact pool for
         the trials of one call, so it needs `chunk_size` (every chunk then runs at that size) and
-        runs on one device."""
+        runs on one device (the first, unless `num_devices` asks for more: an error)."""
         self.batch = batch
         self.seed = seed
+        if impl == "warp" and num_devices is None:
+            num_devices = 1
         self.sharding = trials_sharding(num_devices)
         self.num_devices = self.sharding.mesh.devices.size
         self.warp_worlds = 0
         if impl == "warp":
             if self.num_devices != 1:
                 raise ValueError(
-                    f"impl='warp' runs on one device; {self.num_devices} are visible: pass "
-                    "num_devices=1 (or set CUDA_VISIBLE_DEVICES), or use impl='jax' to shard"
+                    f"impl='warp' runs on one device, not {self.num_devices}: leave num_devices "
+                    "out (or 1), or use impl='jax' to shard trials over devices"
                 )
             if chunk_size is None or chunk_size < 1:
                 raise ValueError(

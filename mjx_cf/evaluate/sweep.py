@@ -264,7 +264,7 @@ def run(
             tokens = unit.batch.tokens_for(unit.cond.config)
             ev = Evaluator(
                 unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed, tokens=tokens,
-                impl=impl, chunk_size=size, num_devices=1 if impl == "warp" else None,
+                impl=impl, chunk_size=size,
             )  # fmt: skip
             evaluators[key] = ev
             to_compile.append((ev, params, size))
