@@ -19,6 +19,7 @@ a sanity check that Warp steps the same scene, not a parity test). Prints a tabl
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 
 import jax
@@ -117,8 +118,13 @@ def main(argv=None) -> int:
     ap.add_argument("--batches", default="16")
     ap.add_argument("--steps", type=int, default=5, help="control steps per timed call")
     ap.add_argument("--impls", default="jax,warp")
+    ap.add_argument(
+        "--gc-off", action="store_true", help="disable Python's cyclic garbage collector"
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    if args.gc_off:
+        gc.disable()
     impls = args.impls.split(",")
     bad = sorted(set(impls) - {"jax", "warp"})
     if bad:
@@ -149,6 +155,7 @@ def main(argv=None) -> int:
         import warp
 
         config["warp"] = warp.config.version
+        config["warp_graph_mode"] = str(W.graph_mode())
     report = Report("physics_backends", "benchmarks.physics_backends", argv, args.json, config)
     print(
         f"# physics backends, {args.suite} bucket {key.name}, {report['device']}, {report['date']}"

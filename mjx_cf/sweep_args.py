@@ -379,13 +379,18 @@ def config_diff(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
 
 
 def check_impl(impl: str) -> None:
-    """Raises SweepArgError for an unknown physics backend, or warp without warp-lang."""
+    """Raises SweepArgError for an unknown physics backend, or warp without warp-lang or with an
+    unknown $MJX_CF_WARP_GRAPH_MODE."""
     if impl not in IMPLS:
         raise SweepArgError(f"Unknown --impl {impl!r}.{_close(impl, IMPLS)} Choose jax or warp.")
     if impl == "warp":
         try:
             warp_backend.require_warp()
         except warp_backend.WarpUnavailableError as e:
+            raise SweepArgError(f"--impl warp: {e}") from None
+        try:
+            warp_backend.graph_mode()
+        except ValueError as e:
             raise SweepArgError(f"--impl warp: {e}") from None
 
 

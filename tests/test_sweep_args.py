@@ -152,6 +152,15 @@ def test_impl_warp_refusals(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.skipif(not HAS_WARP, reason="warp-lang is not installed")
+def test_impl_warp_bad_graph_mode(tmp_path, monkeypatch):
+    """An unknown $MJX_CF_WARP_GRAPH_MODE is refused before anything is written."""
+    monkeypatch.setenv("MJX_CF_WARP_GRAPH_MODE", "graphs")
+    with pytest.raises(SweepArgError, match="MJX_CF_WARP_GRAPH_MODE"):
+        validate_args(parse(tmp_path, "--impl", "warp"), SUITES)
+    assert not (tmp_path / "run").exists()
+
+
 def test_prior_requires_a_prior_variant(tmp_path):
     ckpt = tmp_path / "prior.ckpt"
     ckpt.write_text("x")

@@ -156,3 +156,43 @@ def test_warp_spins_a_free_object_like_c_mujoco(scene):
     assert abs(energy(d.qvel[dof + 3 : dof + 6]) / e0 - 1) < 1e-2  # C MuJoCo keeps it
     assert abs(energy(wv[dof + 3 : dof + 6]) / e0 - 1) < 1e-2
     np.testing.assert_allclose(wv[dof : dof + 6], d.qvel[dof : dof + 6], atol=0.05)
+
+
+def test_graph_mode_names(monkeypatch):
+    """Warp's graph mode: "auto" leaves MJX's choice; a bad name, given or from the environment
+    variable, names the variable and the choices (before warp-lang is needed)."""
+    monkeypatch.delenv(W.GRAPH_MODE_ENV, raising=False)
+    assert W.graph_mode("auto") is None
+    if jax.default_backend() == "cpu":
+        assert W.graph_mode() is None  # MJX's CPU choice
+    with pytest.raises(ValueError, match="use one of auto, none, warp"):
+        W.graph_mode("graphs")
+    monkeypatch.setenv(W.GRAPH_MODE_ENV, "Bogus")
+    with pytest.raises(ValueError, match=W.GRAPH_MODE_ENV):
+        W.graph_mode()
+    monkeypatch.setenv(W.GRAPH_MODE_ENV, "AUTO")
+    assert W.graph_mode() is None
+
+
+@needs_warp
+def test_warp_without_graphs_steps_like_the_default(scene):
+    """Graph mode "none" (the GPU default: kernels launched without a captured graph) gives the
+    same states as MJX's own choice, bit for bit, over a few physics steps of two trials."""
+    import warp as wp
+
+    q0 = jnp.tile(jnp.asarray(scene.mj_model.qpos0)[None], (2, 1))
+    out = {}
+    for g in ("auto", "none"):
+        m = W.put_model(scene.mj_model, g)
+        if g == "none":
+            assert m.opt._impl.graph_mode == wp.JaxCallableGraphMode.NONE
+
+        def run(q, m=m):
+            d = mjx.make_data(scene.mj_model, impl="warp", naconmax=2 * 220, njmax=1100)
+            d = mjx.forward(m, d.replace(qpos=q))
+            d, _ = jax.lax.scan(lambda x, _: (mjx.step(m, x), None), d, None, length=5)
+            return d.qpos
+
+        out[g] = np.asarray(jax.jit(jax.vmap(run))(q0))
+    assert np.all(np.isfinite(out["none"]))
+    np.testing.assert_array_equal(out["none"], out["auto"])

@@ -8,9 +8,13 @@
 # while the machine is warm; `--stage` unpacks mujoco into /tmp/site and copies each part to /tmp:
 #   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 SHA256
 #   call 1, carry [.warp/mj.tar.xz, .warp/q0]:  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
-#   call 2, carry [.warp/q1, .warp/SHA256]:     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && bash tools/gpu_warp_bench.sh OUT 590 [BATCHES] [STEPS]
+#   call 2, carry [.warp/q1, .warp/SHA256, .warp/kcache.tar.xz]:
+#     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && [SUITE_TRIALS=50] bash tools/gpu_warp_bench.sh OUT 590 [BATCHES] [STEPS]
+#   or, for other Warp work in call 2 (or later calls on the same warm machine):
+#     bash tools/gpu_warp_bench.sh --stage && bash tools/gpu_warp_bench.sh --unpack && export PYTHONPATH=/tmp/warpsite:/tmp/site:$PWD && ...
 # (a cold Warp kernel cache costs ~3 min of compile; call 2 leaves OUT/kcache.tar.xz when it is under
-# 40 MB: save it as .warp/kcache.tar.xz and carry it in call 1, whose --stage unpacks it)
+# 40 MB, 12 MB on 2026-12-20: save it as .warp/kcache.tar.xz and carry it in call 2, whose --stage
+# unpacks it; call 1 has no room for it beside mujoco and part 1)
 set -u
 untar() { python3 -c "import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2], filter='data')" "$1" "$2"; }
 if [ "${1:-}" = "--pack" ]; then
@@ -33,11 +37,17 @@ if [ "${1:-}" = "--stage" ]; then
   if [ -f .warp/kcache.tar.xz ]; then mkdir -p "$HOME/.cache/warp" && untar .warp/kcache.tar.xz "$HOME/.cache/warp"; fi
   ls -l /tmp/w_* 2>/dev/null; exit 0
 fi
+unpack() {  # the two parts -> /tmp/warpsite (after --stage of both calls)
+  cat /tmp/w_q0 /tmp/w_q1 > /tmp/w.tar.xz || { echo "missing a part: stage .warp/q0 and .warp/q1 first"; return 2; }
+  [ "$(sha256sum /tmp/w.tar.xz | cut -d' ' -f1)" = "$(cat /tmp/w_SHA256)" ] || { echo "reassembled warp tarball: checksum differs"; return 2; }
+  mkdir -p /tmp/warpsite && untar /tmp/w.tar.xz /tmp/warpsite
+}
+if [ "${1:-}" = "--unpack" ]; then  # then: export PYTHONPATH=/tmp/warpsite:/tmp/site:$PWD; any Warp work
+  unpack; exit $?
+fi
 OUT=${1:?out}; DEADLINE=${2:-300}; BATCHES=${3:-4096,16384}; STEPS=${4:-20}
 T0=$(date +%s); mkdir -p "$OUT"
-cat /tmp/w_q0 /tmp/w_q1 > /tmp/w.tar.xz || { echo "missing a part: stage .warp/q0 and .warp/q1 first"; exit 2; }
-[ "$(sha256sum /tmp/w.tar.xz | cut -d' ' -f1)" = "$(cat /tmp/w_SHA256)" ] || { echo "reassembled warp tarball: checksum differs"; exit 2; }
-mkdir -p /tmp/warpsite && untar /tmp/w.tar.xz /tmp/warpsite || exit 2
+unpack || exit 2
 export PYTHONPATH=/tmp/warpsite:${PYTHONPATH:-} PYTHONUNBUFFERED=1
 python3 -c "import warp as wp; wp.init(); print('warp', wp.config.version, wp.get_devices())" 2>&1 | tail -3
 run() {  # run NAME SECONDS ARGS...: one benchmark under what is left of DEADLINE
@@ -49,11 +59,17 @@ run() {  # run NAME SECONDS ARGS...: one benchmark under what is left of DEADLIN
   echo "exit $?"; grep -v -i "overflow\|To disable\|^Module\|iterations limit" "/tmp/$n.log" | tail -n 20
   echo "overflow warnings: $(grep -c -i 'overflow' "/tmp/$n.log")"; cp "/tmp/$n.log" "$OUT/"
 }
-# the issue-2 metric first: the env (touch sensors, predicates) on Warp physics; on a fresh
-# machine it pays Warp's CUDA kernel compile (> 170 s cold on an H200, 2026-12-20) and fills the
-# kernel cache; then the physics alone with both backends in one process (the same-call JAX
-# baseline; measured at batch 4096 on 2026-12-20), with what is left
+# the issue-2 metric first: the env (touch sensors, predicates) on Warp physics (a fresh machine
+# pays Warp's CUDA kernel compile, > 170 s cold on an H200 on 2026-12-20, unless the kernel cache
+# was carried); then the whole LIBERO-CF with the policy in the loop on Warp (SUITE_TRIALS trials
+# per task, 0 skips it); then the physics alone with both backends in one process (the same-call
+# JAX baseline). Warp's graph mode is mjx_cf's default ("none" on a GPU) unless
+# MJX_CF_WARP_GRAPH_MODE is set.
+echo "Warp graph mode: ${MJX_CF_WARP_GRAPH_MODE:-default}"
 run env_throughput 420 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 --json "$OUT/env_throughput_warp.json"
+if (( ${SUITE_TRIALS:-0} > 0 )); then
+  run suite_throughput 330 --impl warp --trials "$SUITE_TRIALS" --compile-threads 10 --json "$OUT/suite_throughput_warp.json"
+fi
 run physics_backends 200 --batches "$BATCHES" --steps "$STEPS" --json "$OUT/physics_backends.json"
 # the compiled kernels, for a later session to carry as .warp/kcache.tar.xz (if small enough)
 tar -C "$HOME/.cache/warp" -cJf /tmp/kcache.tar.xz . 2>/dev/null && ls -l /tmp/kcache.tar.xz \

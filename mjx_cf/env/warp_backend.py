@@ -32,6 +32,7 @@ for N trials x the JAX backend's contact slots; each trial gets the JAX backend'
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -65,11 +66,44 @@ class WarpUnavailableError(ImportError):
     """warp-lang is not installed (the JAX backend needs nothing more)."""
 
 
-def put_model(mj_model: mujoco.MjModel) -> mjx.Model:
+# How Warp's kernels are launched on a GPU (`mjx.put_model(graph_mode=)`); the CPU keeps MJX's
+# choice (JAX). "warp" (MJX's GPU default: Warp captures a CUDA graph per call shape and replays
+# it) failed on an H200 on 2026-12-20 with "Warp error: unknown stream" in `capture_begin` on the
+# second or seventh Warp program of a process (benchmarks/physics_backends.py at its second batch;
+# benchmarks/suite_throughput.py at its seventh unit): Warp registers XLA's stream once per
+# `wp.Stream` wrapper and unregisters it when any wrapper is collected. "none" launches the
+# kernels without a graph.
+GRAPH_MODE_ENV = "MJX_CF_WARP_GRAPH_MODE"
+GRAPH_MODES = ("auto", "none", "warp", "warp_staged", "warp_staged_ex")
+DEFAULT_GPU_GRAPH_MODE = "none"
+
+
+def graph_mode(name: str | None = None):
+    """Warp's graph mode for `put_model`: `name`, else $MJX_CF_WARP_GRAPH_MODE, else "none" on a
+    GPU and MJX's choice on a CPU; None ("auto") lets MJX choose.
+
+    Raises:
+      ValueError: an unknown name.
+    """
+    name = (name or os.environ.get(GRAPH_MODE_ENV) or "").strip().lower()
+    if name and name not in GRAPH_MODES:
+        raise ValueError(
+            f"unknown Warp graph mode {name!r} (from {GRAPH_MODE_ENV} or graph_mode=): "
+            f"use one of {', '.join(GRAPH_MODES)}"
+        )
+    if name == "auto" or (not name and jax.default_backend() == "cpu"):
+        return None
+    import warp as wp
+
+    return getattr(wp.JaxCallableGraphMode, (name or DEFAULT_GPU_GRAPH_MODE).upper())
+
+
+def put_model(mj_model: mujoco.MjModel, graph: str | None = None) -> mjx.Model:
     """`mjx.put_model(mj_model, impl="warp")` with free bodies integrated like C MuJoCo's and the
-    JAX backend's implicitfast: no separate implicit free-body step (see the module docstring)."""
+    JAX backend's implicitfast: no separate implicit free-body step (see the module docstring).
+    `graph`: Warp's graph mode (`graph_mode`)."""
     require_warp()
-    model = mjx.put_model(mj_model, impl="warp")
+    model = mjx.put_model(mj_model, impl="warp", graph_mode=graph_mode(graph))
     impl = model._impl.replace(body_freeadr=np.zeros(0, model._impl.body_freeadr.dtype))
     return model.replace(_impl=impl)
 
