@@ -52,6 +52,13 @@ def main(argv=None) -> int:
     ap.add_argument("--compile-threads", type=int, default=1, help="compile the units on N threads")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--impl", default="jax", choices=IMPLS, help="physics (warp: needs warp-lang)")
+    ap.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="run each unit N times; the first run is the row's, the others are kept as "
+        "repeat_run_s (what a first call costs beyond a warm one, e.g. Warp's graph captures)",
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     suites = B.parse_suites(args.suites)
@@ -96,14 +103,18 @@ def main(argv=None) -> int:
         # what the evaluation needs: each trial's own horizon (tasks of a bucket may differ)
         own = np.asarray([t.max_steps for t in u.batch.tasks])[u.batch.task_index]
         useful = int(np.sum(np.minimum(own, cfg.max_steps) + args.wait_steps))
-        run_s, recs = 0.0, []
+        runs, recs = [], []
         with B.compile_events() as extra:
-            for k in range(u.num_chunks):
-                sel = np.arange(k * args.chunk_size, min((k + 1) * args.chunk_size, n))
-                t = time.perf_counter()
-                metrics = ev.run_chunk(params, sel, size)
-                run_s += time.perf_counter() - t
-                recs += records(u.batch, sel, metrics, {})
+            for r in range(max(1, args.repeats)):
+                runs.append(0.0)
+                for k in range(u.num_chunks):
+                    sel = np.arange(k * args.chunk_size, min((k + 1) * args.chunk_size, n))
+                    t = time.perf_counter()
+                    metrics = ev.run_chunk(params, sel, size)
+                    runs[-1] += time.perf_counter() - t
+                    if r == 0:
+                        recs += records(u.batch, sel, metrics, {})
+        run_s = runs[0]
         steps = n * steps_per_trial
         total_steps += steps
         total_useful += useful
@@ -120,6 +131,7 @@ def main(argv=None) -> int:
             "chunk_size": size,
             "compile_s": c_s,
             "run_s": run_s,
+            "repeat_run_s": runs[1:],
             "horizons": sorted({int(h) for h in own}),
             "control_steps": useful,
             "control_steps_per_s": useful / run_s,
@@ -146,7 +158,8 @@ def main(argv=None) -> int:
                 row["faithful_success"],
             ]
         )
-        print(f"  {row['bucket']} @ {row['max_steps']}: {n} trials in {run_s:.1f} s")
+        again = f" (again: {', '.join(f'{x:.1f}' for x in runs[1:])} s)" if runs[1:] else ""
+        print(f"  {row['bucket']} @ {row['max_steps']}: {n} trials in {run_s:.1f} s{again}")
     wall = time.perf_counter() - t_start
     trials = sum(r["trials"] for r in unit_rows)
     total = {

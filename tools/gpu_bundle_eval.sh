@@ -4,7 +4,8 @@
 # 1. trains the `default` bundle preset (python -m mjx_cf.bundle; demo groups and finished runs
 #    are cached in runs/gpu_bundle, so a call that runs out of time resumes in the next one),
 # 2. once it is exported, evaluates those checkpoints (L1 head, evaluation seed 7) on CF-Spatial
-#    and the in-domain LIBERO-Spatial tasks: no guidance, CAG-VA at omega 1.5 and 2 (the scales
+#    and the in-domain tasks of all four LIBERO suites (issue 3's >= 80% target): no guidance,
+#    CAG-VA at omega 1.5 and 2 (the scales
 #    chosen on validation seed 101 for the bundled CPU checkpoints), and Tab. I's V only / L only
 #    (chunks in runs/gpu_eval: resumed by the next call).
 # writes OUT/bundle.log, OUT/checkpoints.tgz, OUT/manifests.tgz, OUT/sweep.log, OUT/report.tgz
@@ -22,7 +23,7 @@ tar -C "$WORK" -czf "$OUT/manifests.tgz" $(cd "$WORK" && ls data/*/manifest.json
 if [ "$rc" != 0 ]; then echo "bundle unfinished (exit $rc): call again to resume"; ls -la "$OUT"; exit 0; fi
 tar -czf "$OUT/checkpoints.tgz" mjx_cf/checkpoints
 if [ -f "$RUN/run.json" ]; then R=--resume; else R=--overwrite; fi
-{ time timeout $(( $(left) - 15 )) python -m mjx_cf.sweep --out "$RUN" $R --suite cf_spatial libero_spatial \
+{ time timeout $(( $(left) - 15 )) python -m mjx_cf.sweep --out "$RUN" $R --suite cf_spatial libero_spatial libero_object libero_goal libero_10 \
     --trials "$TRIALS" --omega 1.5,2 --guidance none va vision_only language_only --chunk-size 4096 ; } 2>&1 \
   | grep -v -i "warp\|trial/s\]\|trials_per_s" | tee -a "$OUT/sweep.log"
 tar -C "$RUN" -czf "$OUT/report.tgz" $(cd "$RUN" && ls -d report.md results.json trials.csv run.json tables figures 2>/dev/null)

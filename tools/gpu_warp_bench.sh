@@ -62,13 +62,14 @@ run() {  # run NAME SECONDS ARGS...: one benchmark under what is left of DEADLIN
 # the issue-2 metric first: the env (touch sensors, predicates) on Warp physics (a fresh machine
 # pays Warp's CUDA kernel compile, > 170 s cold on an H200 on 2026-12-20, unless the kernel cache
 # was carried); then the whole LIBERO-CF with the policy in the loop on Warp (SUITE_TRIALS trials
-# per task, 0 skips it); then the physics alone with both backends in one process (the same-call
+# per task, 0 skips it; SUITE_REPEATS=2 times each unit twice); then the physics alone with both backends in one process (the same-call
 # JAX baseline). Warp's graph mode is mjx_cf's default ("none" on a GPU) unless
 # MJX_CF_WARP_GRAPH_MODE is set.
 echo "Warp graph mode: ${MJX_CF_WARP_GRAPH_MODE:-default}"
 run env_throughput 420 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 --json "$OUT/env_throughput_warp.json"
 if (( ${SUITE_TRIALS:-0} > 0 )); then
-  run suite_throughput 330 --impl warp --trials "$SUITE_TRIALS" --compile-threads 10 --json "$OUT/suite_throughput_warp.json"
+  run suite_throughput 330 --impl warp --trials "$SUITE_TRIALS" --repeats "${SUITE_REPEATS:-1}" \
+    --compile-threads 10 --json "$OUT/suite_throughput_warp.json"
 fi
 run physics_backends 200 --batches "$BATCHES" --steps "$STEPS" --json "$OUT/physics_backends.json"
 # the compiled kernels, for a later session to carry as .warp/kcache.tar.xz (if small enough)
