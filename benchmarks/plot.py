@@ -3,8 +3,9 @@
     python -m benchmarks.plot benchmarks/results/cag_step_*.json benchmarks/results/env_throughput_*.json \
         --out benchmarks/results/throughput_vs_batch.png
 
-Reads `cag_step` JSON (one line per variant/head: control steps/s vs batch, and memory per batch)
-and `env_throughput` JSON (the env alone). Each file's device is in its legend label.
+Reads `cag_step` JSON (one line per variant/head: control steps/s vs batch, and memory per batch),
+`env_throughput` JSON (the env alone, per physics backend) and `physics_backends` JSON (the
+physics alone, each backend). Each file's device is in its legend label.
 """
 
 from __future__ import annotations
@@ -27,9 +28,14 @@ def _series(doc: dict) -> tuple[dict, dict]:
                 kind = "peak" if e.get("peak_bytes") else "XLA estimate"
                 mem.setdefault(f"{kind} ({dev})", []).append((e["batch"], peak / 2**20))
     elif doc.get("benchmark") == "env_throughput":
-        thr[f"env_throughput ({dev})"] = [
-            (r["batch"], r["control_steps_per_s"]) for r in doc["mjx"]
-        ]
+        impl = doc.get("impl", "jax")  # files before impl existed ran the JAX backend
+        thr[f"env, {impl} ({dev})"] = [(r["batch"], r["control_steps_per_s"]) for r in doc["mjx"]]
+    elif doc.get("benchmark") == "physics_backends":
+        for r in doc.get("rows", []):
+            for impl in doc["config"]["impls"]:
+                if impl in r:
+                    label = f"physics alone, {impl} ({dev})"
+                    thr.setdefault(label, []).append((r["batch"], r[impl]["control_steps_per_s"]))
     return thr, mem
 
 
@@ -46,10 +52,11 @@ def main(argv=None) -> int:
     thr, mem = {}, {}
     for p in args.json:
         t, m = _series(json.loads(Path(p).read_text()))
-        thr.update(t)
-        mem.update(m)
+        for into, new in ((thr, t), (mem, m)):  # one line per label across files (batch per file)
+            for label, pts in new.items():
+                into.setdefault(label, []).extend(pts)
     if not thr:
-        raise SystemExit("no cag_step or env_throughput data in the given files")
+        raise SystemExit("no cag_step, env_throughput or physics_backends data in the given files")
     fig, axes = plt.subplots(1, 2 if mem else 1, figsize=(12 if mem else 7, 4.5), squeeze=False)
     ax = axes[0, 0]
     for label, pts in sorted(thr.items()):
