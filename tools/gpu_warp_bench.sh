@@ -9,7 +9,7 @@
 #   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 SHA256
 #   call 1, carry [.warp/mj.tar.xz, .warp/q0]:  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
 #   call 2, carry [.warp/q1, .warp/SHA256, .warp/kcache.tar.xz]:
-#     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && [SUITE_TRIALS=50] bash tools/gpu_warp_bench.sh OUT 590 [BATCHES] [STEPS]
+#     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && [GRAPH_MODES="none warp_staged_ex"] [SUITE_TRIALS=50] bash tools/gpu_warp_bench.sh OUT 590 [BATCHES] [STEPS]
 #   or, for other Warp work in call 2 (or later calls on the same warm machine):
 #     bash tools/gpu_warp_bench.sh --stage && bash tools/gpu_warp_bench.sh --unpack && export PYTHONPATH=/tmp/warpsite:/tmp/site:$PWD && ...
 # (a cold Warp kernel cache costs ~3 min of compile; call 2 leaves OUT/kcache.tar.xz when it is under
@@ -50,28 +50,37 @@ T0=$(date +%s); mkdir -p "$OUT"
 unpack || exit 2
 export PYTHONPATH=/tmp/warpsite:${PYTHONPATH:-} PYTHONUNBUFFERED=1
 python3 -c "import warp as wp; wp.init(); print('warp', wp.config.version, wp.get_devices())" 2>&1 | tail -3
-run() {  # run NAME SECONDS ARGS...: one benchmark under what is left of DEADLINE
+LOGS=/tmp/wlogs; mkdir -p "$LOGS"
+run() {  # [TAG=_x] run NAME SECONDS ARGS...: one benchmark under what is left of DEADLINE
   local n=$1 s=$2; shift 2
   local left=$(( DEADLINE - 10 - ($(date +%s) - T0) )); (( s > left )) && s=$left
-  if (( s < 40 )); then echo "=== $n skipped ($s s left)"; return; fi
-  echo "=== $n ($s s) $(date +%T)"
-  timeout -k 5 "$s" python3 -m "benchmarks.$n" "$@" > "/tmp/$n.log" 2>&1
-  echo "exit $?"; grep -v -i "overflow\|To disable\|^Module\|iterations limit" "/tmp/$n.log" | tail -n 20
-  echo "overflow warnings: $(grep -c -i 'overflow' "/tmp/$n.log")"; cp "/tmp/$n.log" "$OUT/"
+  if (( s < 40 )); then echo "=== $n${TAG:-} skipped ($s s left)"; return; fi
+  echo "=== $n${TAG:-} ($s s) $(date +%T), Warp graph mode ${MJX_CF_WARP_GRAPH_MODE:-default}"
+  local log="$LOGS/$n${TAG:-}.log"
+  timeout -k 5 "$s" python3 -m "benchmarks.$n" "$@" > "$log" 2>&1
+  echo "exit $?"; grep -v -i "overflow\|To disable\|^Module\|iterations limit" "$log" | tail -n 20
+  echo "overflow warnings: $(grep -c -i 'overflow' "$log")"
 }
-# the issue-2 metric first: the env (touch sensors, predicates) on Warp physics (a fresh machine
-# pays Warp's CUDA kernel compile, > 170 s cold on an H200 on 2026-12-20, unless the kernel cache
-# was carried); then the whole LIBERO-CF with the policy in the loop on Warp (SUITE_TRIALS trials
-# per task, 0 skips it; SUITE_REPEATS=2 times each unit twice); then the physics alone with both backends in one process (the same-call
-# JAX baseline). Warp's graph mode is mjx_cf's default ("none" on a GPU) unless
-# MJX_CF_WARP_GRAPH_MODE is set.
-echo "Warp graph mode: ${MJX_CF_WARP_GRAPH_MODE:-default}"
-run env_throughput 420 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 --json "$OUT/env_throughput_warp.json"
+# the issue-2 metric first: the env (touch sensors, predicates) on Warp physics, once per graph
+# mode in GRAPH_MODES (default: mjx_cf's, "none" on a GPU; e.g. GRAPH_MODES="none warp_staged_ex
+# warp" compares them; a fresh machine pays Warp's CUDA kernel compile, > 170 s cold on an H200 on
+# 2026-12-20, unless the kernel cache was carried); then the whole LIBERO-CF with the policy in the
+# loop on Warp under the first of those modes (SUITE_TRIALS trials per task, 0 skips it;
+# SUITE_REPEATS=2 times each unit twice); then the physics alone with both backends in one process
+# (the same-call JAX baseline). Logs come back as OUT/logs.tgz (OUT holds at most 8 files).
+MODES=(${GRAPH_MODES:-default})
+for g in "${MODES[@]}"; do
+  if [ "$g" = default ]; then unset MJX_CF_WARP_GRAPH_MODE; else export MJX_CF_WARP_GRAPH_MODE=$g; fi
+  TAG=_$g run env_throughput 420 --impl warp --batches "$BATCHES" --steps "$STEPS" --c-batch 64 \
+    --json "$OUT/env_throughput_warp_$g.json"
+done
+if [ "${MODES[0]}" = default ]; then unset MJX_CF_WARP_GRAPH_MODE; else export MJX_CF_WARP_GRAPH_MODE=${MODES[0]}; fi
 if (( ${SUITE_TRIALS:-0} > 0 )); then
   run suite_throughput 330 --impl warp --trials "$SUITE_TRIALS" --repeats "${SUITE_REPEATS:-1}" \
     --compile-threads 10 --json "$OUT/suite_throughput_warp.json"
 fi
 run physics_backends 200 --batches "$BATCHES" --steps "$STEPS" --json "$OUT/physics_backends.json"
+tar -C "$LOGS" -czf "$OUT/logs.tgz" .
 # the compiled kernels, for a later session to carry as .warp/kcache.tar.xz (if small enough)
 tar -C "$HOME/.cache/warp" -cJf /tmp/kcache.tar.xz . 2>/dev/null && ls -l /tmp/kcache.tar.xz \
   && [ "$(stat -c %s /tmp/kcache.tar.xz)" -lt 40000000 ] && cp /tmp/kcache.tar.xz "$OUT/"
