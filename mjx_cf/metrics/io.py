@@ -298,7 +298,18 @@ def record_from_json(data: Mapping[str, Any]) -> dict[str, Any]:
 def versions() -> dict[str, str | None]:
     """Versions of python and the packages results depend on (None if not installed)."""
     out: dict[str, str | None] = {"python": platform.python_version()}
-    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax", "numpy", "matplotlib"):
+    names = (
+        "jax",
+        "jaxlib",
+        "mujoco",
+        "mujoco-mjx",
+        "warp-lang",
+        "flax",
+        "optax",
+        "numpy",
+        "matplotlib",
+    )
+    for name in names:
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
