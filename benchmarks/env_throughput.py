@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from mjx_cf.env import warp_backend as W
 from mjx_cf.env.env import Env
 from mjx_cf.grounding.parity import host_model
 from mjx_cf.metrics.io import command_line, host_cpu
@@ -50,12 +51,14 @@ def bench_mjx(env: Env, params, batch: int, steps: int) -> dict:
         s, _ = jax.lax.scan(body, s, None, length=steps)
         return s.metrics.faithful_success
 
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(tp, rngs))
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(tp, rngs))
-    dt = time.perf_counter() - t0
+    with W.gc_paused(env.impl):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(tp, rngs))
+        compile_s = time.perf_counter() - t0
+    with W.gc_paused(env.impl):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(tp, rngs))
+        dt = time.perf_counter() - t0
     return {
         "batch": batch,
         "seconds": dt,

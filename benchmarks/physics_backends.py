@@ -19,7 +19,6 @@ a sanity check that Warp steps the same scene, not a parity test). Prints a tabl
 from __future__ import annotations
 
 import argparse
-import gc
 import time
 
 import jax
@@ -91,12 +90,14 @@ def bench(scene: C.Scene, env: Env, params, batch: int, steps: int, impls) -> di
     row, final = {"batch": batch}, {}
     for impl in impls:
         f = rollout_fn(scene, impl, batch, steps)
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(tp, s.data))
-        compile_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        final[impl] = jax.block_until_ready(f(tp, s.data))
-        dt = time.perf_counter() - t0
+        with W.gc_paused(impl):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(tp, s.data))
+            compile_s = time.perf_counter() - t0
+        with W.gc_paused(impl):
+            t0 = time.perf_counter()
+            final[impl] = jax.block_until_ready(f(tp, s.data))
+            dt = time.perf_counter() - t0
         moved = float(jnp.max(jnp.abs(final[impl] - s.data.qpos)))
         row[impl] = {
             "seconds": dt,
@@ -118,13 +119,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batches", default="16")
     ap.add_argument("--steps", type=int, default=5, help="control steps per timed call")
     ap.add_argument("--impls", default="jax,warp")
-    ap.add_argument(
-        "--gc-off", action="store_true", help="disable Python's cyclic garbage collector"
-    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    if args.gc_off:
-        gc.disable()
     impls = args.impls.split(",")
     bad = sorted(set(impls) - {"jax", "warp"})
     if bad:

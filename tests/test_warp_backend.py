@@ -196,3 +196,26 @@ def test_warp_without_graphs_steps_like_the_default(scene):
         out[g] = np.asarray(jax.jit(jax.vmap(run))(q0))
     assert np.all(np.isfinite(out["none"]))
     np.testing.assert_array_equal(out["none"], out["auto"])
+
+
+def test_gc_paused_restores_the_collector():
+    """Warp programs run with the cyclic collector paused; it comes back after, also when the
+    call raises, and stays off if it was off; the JAX backend's calls are left alone."""
+    import gc
+
+    assert gc.isenabled()
+    with W.gc_paused("jax"):
+        assert gc.isenabled()
+    with W.gc_paused("warp"):
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError, match="boom"), W.gc_paused("warp"):
+        raise RuntimeError("boom")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with W.gc_paused("warp"):
+            pass
+        assert not gc.isenabled()
+    finally:
+        gc.enable()

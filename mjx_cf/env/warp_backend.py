@@ -31,7 +31,9 @@ for N trials x the JAX backend's contact slots; each trial gets the JAX backend'
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import os
 
 import jax
@@ -96,6 +98,31 @@ def graph_mode(name: str | None = None):
     import warp as wp
 
     return getattr(wp.JaxCallableGraphMode, (name or DEFAULT_GPU_GRAPH_MODE).upper())
+
+
+@contextlib.contextmanager
+def gc_paused(impl: str = "warp"):
+    """Runs what it wraps (a Warp program's call and the wait for its results) with Python's
+    cyclic garbage collector paused, after one collection; does nothing for impl != "warp".
+
+    Warp's FFI callback wraps XLA's CUDA stream in a `wp.Stream` per call, which registers the
+    stream with Warp, and a collected wrapper unregisters it; if a collection frees an old
+    wrapper while a later callback captures a graph on the same stream, Warp reports "unknown
+    stream" (how graph modes "warp" / "warp_staged*" failed on an H200, 2026-12-20; see
+    `GRAPH_MODE_ENV`). With the collector paused while callbacks run, old wrappers go only in the
+    collection before the call. Graph mode "none" captures nothing and does not need this.
+    """
+    if impl != "warp":
+        yield
+        return
+    gc.collect()
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def put_model(mj_model: mujoco.MjModel, graph: str | None = None) -> mjx.Model:

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_cf.env import warp_backend
 from mjx_cf.env.env import Env
 from mjx_cf.evaluate.rollout import NOOP, RolloutConfig
 from mjx_cf.evaluate.runner import group_by_bucket, trial_rng
@@ -58,7 +59,8 @@ def expert_trajectories(
 
     ti = np.repeat(np.arange(len(tasks), dtype=np.int32), trials)
     tr = np.tile(np.arange(trials, dtype=np.int32), len(tasks))
-    metrics, qp, qv = jax.device_get(jax.jit(jax.vmap(one))(jnp.asarray(ti), jnp.asarray(tr)))
+    with warp_backend.gc_paused(env.impl):
+        metrics, qp, qv = jax.device_get(jax.jit(jax.vmap(one))(jnp.asarray(ti), jnp.asarray(tr)))
     return metrics, qp, qv, ti, params
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mjx_cf import distributed
+from mjx_cf.env import warp_backend
 from mjx_cf.env.env import Env
 from mjx_cf.evaluate.rollout import RolloutConfig, make_expert_rollout, make_rollout
 from mjx_cf.policies.tokenizer import VOCAB_SIZE, tokenize_batch
@@ -225,8 +226,9 @@ class Evaluator:
             distributed.to_global(np.asarray(x[pad], dt), self.sharding)
             for x, dt in ((b.task_index, np.int32), (b.trial, np.int32), (om, np.float32))
         ]
-        out = self._compiled.get(size, self._fn)(policy_params, *args)
-        return jax.tree.map(lambda x: x[:n], distributed.to_host(out))
+        with warp_backend.gc_paused(self.impl):  # Warp's callbacks run until to_host returns
+            out = distributed.to_host(self._compiled.get(size, self._fn)(policy_params, *args))
+        return jax.tree.map(lambda x: x[:n], out)
 
 
 def chunks(num_trials: int, chunk_size: int) -> Iterator[np.ndarray]:
