@@ -73,8 +73,10 @@ class WarpUnavailableError(ImportError):
 # it) failed on an H200 on 2026-12-20 with "Warp error: unknown stream" in `capture_begin` on the
 # second or seventh Warp program of a process (benchmarks/physics_backends.py at its second batch;
 # benchmarks/suite_throughput.py at its seventh unit): Warp registers XLA's stream once per
-# `wp.Stream` wrapper and unregisters it when any wrapper is collected. "none" launches the
-# kernels without a graph.
+# `wp.Stream` wrapper and unregisters it when any wrapper is collected (`gc_paused` now keeps
+# collections out of the callbacks; not yet run on a GPU). "none" launches the kernels without a
+# graph (121 Python-side launches per physics step on the CF-Spatial bucket): the default until
+# the modes are measured against each other on a GPU.
 GRAPH_MODE_ENV = "MJX_CF_WARP_GRAPH_MODE"
 GRAPH_MODES = ("auto", "none", "warp", "warp_staged", "warp_staged_ex")
 DEFAULT_GPU_GRAPH_MODE = "none"
