@@ -62,8 +62,12 @@ class DataConfig:
     lin_demos: int = 50  # demos per in-domain task (LIBERO has 50)
     lout_demos: int = 0  # demos per counterfactual task (0 or 1 in the paper's real-world setup)
     finetune_mix_pretrain: float = 0.0  # fraction of pretraining samples mixed into finetuning
-    episode_steps: int = 90  # expert episodes are cut here (the expert needs ~25-60 steps)
-    long_episode_steps: int = 240  # ... and here for long-horizon tasks (LIBERO-10, two goals)
+    # expert episodes are cut here: the noiseless expert needs 29-86 steps on LIBERO-Goal (77 for
+    # "open the top drawer and put the bowl inside", 77-86 for "push the plate to the front of the
+    # stove"; docs/results/expert_steps_cpu_2026-12-20), and noisy episodes that run past the cut
+    # are dropped (the cpu_all presets' 70 kept 3-4 of 10 for those two tasks)
+    episode_steps: int = 110
+    long_episode_steps: int = 240  # ... and here for long-horizon tasks (LIBERO-10: 61-155 steps)
     tail_steps: int = 4
     action_noise: float = 0.1  # std of the noise added to the executed translation action
     horizon: int = 8  # action-chunk length of the labels
