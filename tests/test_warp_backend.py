@@ -175,27 +175,28 @@ def test_graph_mode_names(monkeypatch):
 
 
 @needs_warp
-def test_warp_without_graphs_steps_like_the_default(scene):
-    """Graph mode "none" (the GPU default: kernels launched without a captured graph) gives the
-    same states as MJX's own choice, bit for bit, over a few physics steps of two trials."""
+def test_warp_graph_mode_reaches_the_model(scene, monkeypatch):
+    """`put_model`'s graph mode lands in the Warp model and the model steps (finite states); a
+    graph-capturing mode on a CPU is refused up front (Warp's CPU FFI would fail at run time).
+    On a CPU Warp's callback runs its kernels directly in modes none and auto alike, so what
+    graph capture does on a GPU is not tested here (benchmarks/README.md, *Physics backends*)."""
     import warp as wp
 
+    monkeypatch.delenv(W.GRAPH_MODE_ENV, raising=False)
+    m = W.put_model(scene.mj_model, "none")
+    assert m.opt._impl.graph_mode == wp.JaxCallableGraphMode.NONE
+
+    def run(q):
+        d = mjx.make_data(scene.mj_model, impl="warp", naconmax=2 * 220, njmax=1100)
+        d = mjx.forward(m, d.replace(qpos=q))
+        d, _ = jax.lax.scan(lambda x, _: (mjx.step(m, x), None), d, None, length=5)
+        return d.qpos
+
     q0 = jnp.tile(jnp.asarray(scene.mj_model.qpos0)[None], (2, 1))
-    out = {}
-    for g in ("auto", "none"):
-        m = W.put_model(scene.mj_model, g)
-        if g == "none":
-            assert m.opt._impl.graph_mode == wp.JaxCallableGraphMode.NONE
-
-        def run(q, m=m):
-            d = mjx.make_data(scene.mj_model, impl="warp", naconmax=2 * 220, njmax=1100)
-            d = mjx.forward(m, d.replace(qpos=q))
-            d, _ = jax.lax.scan(lambda x, _: (mjx.step(m, x), None), d, None, length=5)
-            return d.qpos
-
-        out[g] = np.asarray(jax.jit(jax.vmap(run))(q0))
-    assert np.all(np.isfinite(out["none"]))
-    np.testing.assert_array_equal(out["none"], out["auto"])
+    assert np.all(np.isfinite(np.asarray(jax.jit(jax.vmap(run))(q0))))
+    if jax.default_backend() == "cpu":
+        with pytest.raises(ValueError, match="on a CPU use auto or none"):
+            W.put_model(scene.mj_model, "warp")
 
 
 def test_gc_paused_restores_the_collector():

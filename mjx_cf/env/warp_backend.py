@@ -87,7 +87,7 @@ def graph_mode(name: str | None = None):
     GPU and MJX's choice on a CPU; None ("auto") lets MJX choose.
 
     Raises:
-      ValueError: an unknown name.
+      ValueError: an unknown name, or a graph-capturing mode on a CPU.
     """
     name = (name or os.environ.get(GRAPH_MODE_ENV) or "").strip().lower()
     if name and name not in GRAPH_MODES:
@@ -95,7 +95,13 @@ def graph_mode(name: str | None = None):
             f"unknown Warp graph mode {name!r} (from {GRAPH_MODE_ENV} or graph_mode=): "
             f"use one of {', '.join(GRAPH_MODES)}"
         )
-    if name == "auto" or (not name and jax.default_backend() == "cpu"):
+    on_cpu = jax.default_backend() == "cpu"
+    if on_cpu and name.startswith("warp"):
+        raise ValueError(
+            f"Warp graph mode {name!r} (from {GRAPH_MODE_ENV} or graph_mode=) captures CUDA "
+            "graphs and Warp refuses it for CPU calls: on a CPU use auto or none"
+        )
+    if name == "auto" or (not name and on_cpu):
         return None
     import warp as wp
 
