@@ -159,6 +159,7 @@ def main(argv=None) -> int:
         "suite": args.suite,
         "bucket": key.name,
         "impl": args.impl,
+        "warp_graph_mode": W.graph_mode_name() if args.impl == "warp" else None,
         "substeps": C.SUBSTEPS,
         "timestep": C.TIMESTEP,
         "mjx": rows,

@@ -25,6 +25,7 @@ import jax
 import numpy as np
 
 from benchmarks import _common as B
+from mjx_cf.env import warp_backend as W
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.evaluate.runner import Evaluator, records
 from mjx_cf.evaluate.sweep import guided_apply_for, plan
@@ -64,6 +65,8 @@ def main(argv=None) -> int:
     suites = B.parse_suites(args.suites)
     rep = B.Report("suite_throughput", "benchmarks.suite_throughput", argv, args.json, vars(args))
     rep["suites"] = suites
+    if args.impl == "warp":
+        rep["warp_graph_mode"] = W.graph_mode_name()
     t_start = time.perf_counter()
     units = plan(suites, [args.head], [args.guidance], [args.omega], args.trials, args.chunk_size)
     setup_s = time.perf_counter() - t_start

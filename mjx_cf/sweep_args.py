@@ -52,6 +52,21 @@ CHUNK_DIR = "chunks"
 IMPLS = ("jax", "warp")
 # run-config keys added after runs were made: a stored run without one ran with this value
 CONFIG_DEFAULTS = {"impl": "jax"}
+# trials per result chunk when --chunk-size is not given: each chunk is one call of a unit's
+# program; on a GPU a chunk of 512 is latency-bound (CF-Spatial, 6 omegas, 50 trials/task on
+# an H200 on Warp, 2026-12-20: 35.5k simulated control steps/s in chunks of 512; the whole
+# LIBERO-CF sweep in chunks of up to 16384: 121k)
+CPU_CHUNK = 512
+ACCELERATOR_CHUNK = 8192
+
+
+def default_chunk_size() -> int:
+    """`CPU_CHUNK` on a CPU backend, `ACCELERATOR_CHUNK` on a GPU or TPU."""
+    import jax
+
+    return CPU_CHUNK if jax.default_backend() == "cpu" else ACCELERATOR_CHUNK
+
+
 _CHUNK_RE = re.compile(r"^chunk_(\d{5,})\.json$")
 
 OMEGA_HELP = f"""\
@@ -247,8 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--chunk-size",
         type=_positive_int,
-        default=512,
-        help="trials per result chunk (default 512)",
+        default=None,
+        help=f"trials per result chunk (default {CPU_CHUNK} on a CPU, {ACCELERATOR_CHUNK} on a GPU: "
+        "a chunk is one call, and a GPU is latency-bound below thousands of trials)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace the run in --out")
     p.add_argument("--replan", type=int, default=4, help="actions executed per chunk (default 4)")
@@ -525,7 +541,7 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
         omega_start=float(args.omega_start),
         schedule_reverse=bool(args.schedule_reverse),
         seed=int(args.seed),
-        chunk_size=int(args.chunk_size),
+        chunk_size=int(args.chunk_size or default_chunk_size()),
         replan=int(args.replan),
         wait_steps=int(args.wait_steps),
         max_steps=None if args.max_steps is None else int(args.max_steps),

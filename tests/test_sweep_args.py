@@ -90,6 +90,8 @@ def test_defaults_and_normalization(tmp_path):
     s = validate_args(parse(tmp_path), SUITES)
     assert s.suites == tuple(SUITES) and s.guidance == ("none", "tf") and s.heads == ("l1",)
     assert s.omega == (1.5,) and s.seed == 7 and s.out_state == "fresh"
+    assert s.chunk_size == 512  # the CPU default (8192 on a GPU); a given value is kept
+    assert validate_args(parse(tmp_path, "--chunk-size", "7"), SUITES).chunk_size == 7
     s = validate_args(
         parse(
             tmp_path,

@@ -165,6 +165,10 @@ def test_graph_mode_names(monkeypatch):
     assert W.graph_mode("auto") is None
     if jax.default_backend() == "cpu":
         assert W.graph_mode() is None  # MJX's CPU choice
+        assert W.graph_mode_name() == "auto"  # what results record, without warp-lang
+        with pytest.raises(ValueError, match="on a CPU use auto or none"):
+            W.graph_mode_name("warp")
+    assert W.graph_mode_name("None ") == "none"
     with pytest.raises(ValueError, match="use one of auto, none, warp"):
         W.graph_mode("graphs")
     monkeypatch.setenv(W.GRAPH_MODE_ENV, "Bogus")

@@ -62,7 +62,7 @@ run() {  # [TAG=_x] run NAME SECONDS ARGS...: one benchmark under what is left o
   echo "overflow warnings: $(grep -c -i 'overflow' "$log")"
 }
 # the issue-2 metric first: the env (touch sensors, predicates) on Warp physics, once per graph
-# mode in GRAPH_MODES (default: mjx_cf's, "none" on a GPU; e.g. GRAPH_MODES="none warp_staged_ex
+# mode in GRAPH_MODES (default: mjx_cf's, "warp" on a GPU; e.g. GRAPH_MODES="none warp_staged_ex
 # warp" compares them; a fresh machine pays Warp's CUDA kernel compile, > 170 s cold on an H200 on
 # 2026-12-20, unless the kernel cache was carried); then the whole LIBERO-CF with the policy in the
 # loop on Warp under the first of those modes (SUITE_TRIALS trials per task, 0 skips it;

@@ -70,21 +70,24 @@ class WarpUnavailableError(ImportError):
 
 # How Warp's kernels are launched on a GPU (`mjx.put_model(graph_mode=)`); the CPU keeps MJX's
 # choice (JAX). "warp" (MJX's GPU default: Warp captures a CUDA graph per call shape and replays
-# it) failed on an H200 on 2026-12-20 with "Warp error: unknown stream" in `capture_begin` on the
-# second or seventh Warp program of a process (benchmarks/physics_backends.py at its second batch;
-# benchmarks/suite_throughput.py at its seventh unit): Warp registers XLA's stream once per
-# `wp.Stream` wrapper and unregisters it when any wrapper is collected (`gc_paused` now keeps
-# collections out of the callbacks; not yet run on a GPU). "none" launches the kernels without a
-# graph (121 Python-side launches per physics step on the CF-Spatial bucket): the default until
-# the modes are measured against each other on a GPU.
+# it) is mjx_cf's GPU default too. It failed on an H200 on 2026-12-20 (session 19) with "Warp
+# error: unknown stream" in `capture_begin` on the second or seventh Warp program of a process:
+# Warp registers XLA's stream once per `wp.Stream` wrapper and unregisters it when any wrapper is
+# collected. With `gc_paused` keeping collections out of the callbacks, the same programs ran
+# clean on an H200 the same day (session 20): the whole LIBERO-CF twice per unit at 10 and at 50
+# trials per task (28 unit runs), and three sweeps (15 programs), with no error; whether the pause
+# or chance made the difference was not isolated. "none" launches the kernels without a graph
+# (121 Python-side launches per physics step on the CF-Spatial bucket): the fallback if the error
+# comes back ($MJX_CF_WARP_GRAPH_MODE=none).
 GRAPH_MODE_ENV = "MJX_CF_WARP_GRAPH_MODE"
 GRAPH_MODES = ("auto", "none", "warp", "warp_staged", "warp_staged_ex")
-DEFAULT_GPU_GRAPH_MODE = "none"
+DEFAULT_GPU_GRAPH_MODE = "warp"
 
 
-def graph_mode(name: str | None = None):
-    """Warp's graph mode for `put_model`: `name`, else $MJX_CF_WARP_GRAPH_MODE, else "none" on a
-    GPU and MJX's choice on a CPU; None ("auto") lets MJX choose.
+def graph_mode_name(name: str | None = None) -> str:
+    """The graph mode `graph_mode` resolves to, as a name (recorded beside Warp results):
+    `name`, else $MJX_CF_WARP_GRAPH_MODE, else "warp" on a GPU and "auto" (MJX's choice) on a
+    CPU. Needs no warp-lang.
 
     Raises:
       ValueError: an unknown name, or a graph-capturing mode on a CPU.
@@ -101,11 +104,22 @@ def graph_mode(name: str | None = None):
             f"Warp graph mode {name!r} (from {GRAPH_MODE_ENV} or graph_mode=) captures CUDA "
             "graphs and Warp refuses it for CPU calls: on a CPU use auto or none"
         )
-    if name == "auto" or (not name and on_cpu):
+    return name or ("auto" if on_cpu else DEFAULT_GPU_GRAPH_MODE)
+
+
+def graph_mode(name: str | None = None):
+    """Warp's graph mode for `put_model` (`graph_mode_name`'s choice); None ("auto") lets MJX
+    choose.
+
+    Raises:
+      ValueError: an unknown name, or a graph-capturing mode on a CPU.
+    """
+    name = graph_mode_name(name)
+    if name == "auto":
         return None
     import warp as wp
 
-    return getattr(wp.JaxCallableGraphMode, (name or DEFAULT_GPU_GRAPH_MODE).upper())
+    return getattr(wp.JaxCallableGraphMode, name.upper())
 
 
 @contextlib.contextmanager
@@ -118,7 +132,8 @@ def gc_paused(impl: str = "warp"):
     wrapper while a later callback captures a graph on the same stream, Warp reports "unknown
     stream" (how graph modes "warp" / "warp_staged*" failed on an H200, 2026-12-20; see
     `GRAPH_MODE_ENV`). With the collector paused while callbacks run, old wrappers go only in the
-    collection before the call. Graph mode "none" captures nothing and does not need this.
+    collection before the call (and the runs that failed ran clean). Graph mode "none" captures
+    nothing and does not need this.
     """
     if impl != "warp":
         yield
