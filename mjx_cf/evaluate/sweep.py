@@ -235,6 +235,7 @@ def run(
     compile_workers: int | None = None,
     evaluators: dict | None = None,
     impl: str = "jax",
+    compiled: Callable[[], None] | None = None,
 ) -> dict:
     """Runs the pending chunks of every unit; returns timing stats.
 
@@ -244,7 +245,9 @@ def run(
 
     Every program the pending chunks need is built first and compiled ahead of time in parallel
     threads (`compile_workers`, default: the host's cores, at most 8; XLA compiles release the
-    GIL), then the chunks run in plan order. `impl` is the physics ("jax" or "warp", `Env`'s).
+    GIL), then the chunks run in plan order; `compiled()`, if given, is called in between (so
+    a caller timing its chunks can leave the compiles out). `impl` is the physics ("jax" or
+    "warp", `Env`'s).
     """
     stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0, "compile_seconds": 0.0}
     evaluators = {} if evaluators is None else evaluators
@@ -275,6 +278,8 @@ def run(
         list(ex.map(lambda a: a[0].compile(a[1], a[2]), to_compile))
     stats["compiles"] = len(to_compile)
     stats["compile_seconds"] = time.time() - t0
+    if compiled is not None:
+        compiled()
     for unit, todo, ev, params in work:
         n = len(unit.batch.task_index)
         for c in todo:

@@ -176,7 +176,7 @@ def run_specs(
             last[0] = time.time()
             sweep_lib.run(
                 wave, pending, write_chunk, cs, preset.seed, rollout_config(preset),
-                progress=progress, impl=impl,
+                progress=progress, impl=impl, compiled=lambda: last.__setitem__(0, time.time()),
             )  # fmt: skip
         stats.complete = True
     except OutOfTime:

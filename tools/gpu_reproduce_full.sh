@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The full reproduce preset (issue 6: all suites, 50 trials per task, 9-point omega grid, both
+# heads, R1-R5) on one GPU with MuJoCo Warp, in commands under the device's 10-minute limit.
+# Stage Warp first (tools/gpu_warp_bench.sh, two carried calls), then, in each later call:
+#   bash tools/gpu_reproduce_full.sh OUT [MINUTES]          # carry [.repro/$PRESET.tar.gz] if it exists
+# It continues the run in /tmp/repro_full (kept while the machine stays warm), or on a fresh
+# machine the run carried back as .repro/$PRESET.tar.gz (git-ignored), for MINUTES (default 8.5)
+# of `reproduce --resume --max-minutes`, and leaves OUT/full.tar.gz (the run without its JAX
+# compile cache): save it as .repro/$PRESET.tar.gz for the next call or session. OUT holds at
+# most 8 files, so the report comes back inside that tarball and as OUT/REPRODUCTION.md.
+# Planned work (counted on a CPU, 2026-12-20): 90,500 trials, 35.6M simulated control steps,
+# 122 units; the sweep's programs compile 8 at a time and land in the run's compile cache.
+set -u
+OUT=${1:?out}; MIN=${2:-8.5}; PRESET=${PRESET:-full}; IMPL=${IMPL:-warp}  # PRESET=tiny IMPL=jax: a CPU smoke run
+export PYTHONPATH=/tmp/warpsite:/tmp/site:$PWD PYTHONUNBUFFERED=1
+RUN=/tmp/repro_$PRESET
+untar() { python3 -c "import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2], filter='data')" "$1" "$2"; }
+if [ ! -f "$RUN/run.json" ] && [ -f .repro/$PRESET.tar.gz ]; then
+  mkdir -p "$RUN" && untar .repro/$PRESET.tar.gz "$RUN" || exit 2
+  echo "continuing the carried run ($(du -sh "$RUN" | cut -f1))"
+fi
+RESUME=(); [ -f "$RUN/run.json" ] && RESUME=(--resume)
+mkdir -p "$OUT"
+python3 -m mjx_cf.reproduce --preset "$PRESET" --impl "$IMPL" --out "$RUN" "${RESUME[@]}" --max-minutes "$MIN" \
+  > /tmp/repro_$PRESET.log 2>&1
+rc=$?
+echo "reproduce exit $rc (0 done, 3 stopped at the time budget: call again)"
+grep -v -i "overflow\|To disable\|^Module\|iterations limit\|^Warp 1\|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda\|Kernel cache\|/root/.cache" \
+  /tmp/repro_$PRESET.log | tr '\r' '\n' | grep -v "^trials:" | tail -n 40
+grep -v -i "overflow\|iterations limit\|^Module" /tmp/repro_$PRESET.log | tr '\r' '\n' | grep -v "^trials:" > "$RUN/console_$(date +%H%M%S).log"
+tar -C "$RUN" --exclude=./.jax_cache -czf "$OUT/$PRESET.tar.gz" . && ls -l "$OUT/$PRESET.tar.gz"
+[ -f "$RUN/REPRODUCTION.md" ] && cp "$RUN/REPRODUCTION.md" "$OUT/"
+exit $rc
