@@ -355,3 +355,61 @@ def test_paper_numbers_are_consistent_with_the_papers_averages():
         for g in ("none", "tf", "va"):
             for suite, v in paper.TAB4[metric][g].items():
                 assert paper.TAB3["pi0.5"][metric][g][suite] == v
+
+
+# ------------------------------------------------------------------------------- time budget
+
+
+def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
+    """`run_specs` stops between chunks when the next might overrun its deadline, judged by the
+    longest chunk so far: a long compile before the chunks must not count as a chunk (it made
+    `--max-minutes` stop after one chunk on the GPU plan), and a chunk that is long must."""
+    import dataclasses
+    import time
+    from types import SimpleNamespace
+
+    from mjx_cf.reproduce import execute
+
+    @dataclasses.dataclass
+    class FakeUnit:
+        first_chunk: int
+        num_chunks: int
+        batch: object
+        head: str = "l1"
+        guidance: str = "none"
+
+    def fake_run(
+        units, pending, write_chunk, cs, seed, cfg, progress=None, impl="jax", compiled=None
+    ):
+        time.sleep(compile_s)  # the wave's compiles
+        if compiled is not None:
+            compiled()
+        for u in units:
+            for c in range(u.first_chunk, u.first_chunk + u.num_chunks):
+                if c in pending:
+                    time.sleep(chunk_s)
+                    write_chunk(c, [{"seed": 0}])
+
+    written = []
+    store = SimpleNamespace(
+        pending_chunks=lambda n: list(range(n)),
+        write_chunk=lambda c, recs, meta: written.append(c),
+    )
+    planned = [
+        SimpleNamespace(
+            units=[FakeUnit(0, 6, SimpleNamespace(params=None, task_index=np.arange(4)))],
+            chunk_sizes=[4],
+            num_chunks=6,
+            spec=SimpleNamespace(name="s"),
+        )
+    ]
+    monkeypatch.setattr(execute.sweep_lib, "run", fake_run)
+    preset = SimpleNamespace(seed=0, max_steps=10, wait_steps=1, replan=1)
+    monkeypatch.setattr(execute, "rollout_config", lambda p: None)
+    compile_s, chunk_s = 0.6, 0.01
+    stats = execute.run_specs(planned, [store], preset, deadline=time.time() + 1.0)
+    assert stats.complete and written == list(range(6))  # 0.6 s compile + 6 x 0.01 s < 1 s
+    written.clear()
+    compile_s, chunk_s = 0.0, 0.3
+    stats = execute.run_specs(planned, [store], preset, deadline=time.time() + 1.1)
+    assert not stats.complete and written == [0, 1, 2]  # at 0.9 s a fourth would end at 1.26
