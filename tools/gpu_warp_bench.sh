@@ -79,9 +79,12 @@ if (( ${SUITE_TRIALS:-0} > 0 )); then
   run suite_throughput 330 --impl warp --trials "$SUITE_TRIALS" --repeats "${SUITE_REPEATS:-1}" \
     --compile-threads 10 --json "$OUT/suite_throughput_warp.json"
 fi
-run physics_backends 200 --batches "$BATCHES" --steps "$STEPS" --json "$OUT/physics_backends.json"
-tar -C "$LOGS" -czf "$OUT/logs.tgz" .
-# the compiled kernels, for a later session to carry as .warp/kcache.tar.xz (if small enough)
+# the compiled kernels (now with each bucket's specialised ones from the suite), for a later
+# session to carry as .warp/kcache.tar.xz (if small enough); saved before physics_backends,
+# which the call's time limit may cut (it did on 2026-12-20, and the cache did not come back)
 tar -C "$HOME/.cache/warp" -cJf /tmp/kcache.tar.xz . 2>/dev/null && ls -l /tmp/kcache.tar.xz \
   && [ "$(stat -c %s /tmp/kcache.tar.xz)" -lt 40000000 ] && cp /tmp/kcache.tar.xz "$OUT/"
+tar -C "$LOGS" -czf "$OUT/logs.tgz" .
+run physics_backends 200 --batches "$BATCHES" --steps "$STEPS" --json "$OUT/physics_backends.json"
+tar -C "$LOGS" -czf "$OUT/logs.tgz" .
 ls -l "$OUT"

@@ -75,7 +75,7 @@ class WarpUnavailableError(ImportError):
 # Warp registers XLA's stream once per `wp.Stream` wrapper and unregisters it when any wrapper is
 # collected. With `gc_paused` keeping collections out of the callbacks, the same programs ran
 # clean on an H200 the same day (session 20): the whole LIBERO-CF twice per unit at 10 and at 50
-# trials per task (28 unit runs), and three sweeps (15 programs), with no error; whether the pause
+# trials per task (28 unit runs), and four sweeps (16 programs), with no error; whether the pause
 # or chance made the difference was not isolated. "none" launches the kernels without a graph
 # (121 Python-side launches per physics step on the CF-Spatial bucket): the fallback if the error
 # comes back ($MJX_CF_WARP_GRAPH_MODE=none).
