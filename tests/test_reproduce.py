@@ -363,7 +363,9 @@ def test_paper_numbers_are_consistent_with_the_papers_averages():
 def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
     """`run_specs` stops between chunks when the next might overrun its deadline, judged by the
     longest chunk so far: a long compile before the chunks must not count as a chunk (it made
-    `--max-minutes` stop after one chunk on the GPU plan), and a chunk that is long must."""
+    `--max-minutes` stop after one chunk on the GPU plan), and a chunk that is long must. Distinct
+    programs compile `COMPILE_WAVE` per wave, and a wave starts only if its compile (as long as
+    the longest so far) and a chunk fit."""
     import dataclasses
     import time
     from types import SimpleNamespace
@@ -413,3 +415,22 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
     compile_s, chunk_s = 0.0, 0.3
     stats = execute.run_specs(planned, [store], preset, deadline=time.time() + 1.1)
     assert not stats.complete and written == [0, 1, 2]  # at 0.9 s a fourth would end at 1.26
+    # three distinct programs (three batches), one per wave: 0.4 s compile each; before the third
+    # wave (at ~0.82 s) its compile would end past the deadline
+    written.clear()
+    monkeypatch.setattr(execute, "COMPILE_WAVE", 1)
+    three = [
+        SimpleNamespace(
+            units=[FakeUnit(0, 1, SimpleNamespace(params=object(), task_index=np.arange(4)))],
+            chunk_sizes=[4],
+            num_chunks=1,
+            spec=SimpleNamespace(name=f"s{i}"),
+        )
+        for i in range(3)
+    ]
+    compile_s, chunk_s = 0.4, 0.01
+    stats = execute.run_specs(three, [store] * 3, preset, deadline=time.time() + 1.0)
+    assert not stats.complete and written == [0, 0]  # each spec's chunk 0: two waves of three
+    written.clear()
+    stats = execute.run_specs(three, [store] * 3, preset, deadline=time.time() + 2.0)
+    assert stats.complete and written == [0, 0, 0]

@@ -37,6 +37,12 @@ class OutOfTime(Exception):
     """Raised between chunks when the command's time budget would be exceeded."""
 
 
+# distinct programs compiled per wave (the sweep compiles a wave's programs side by side on up to
+# 8 threads): the full preset has 56, ~12 minutes of compiling on a 16-core GPU host, more than
+# one 10-minute device command, so its first waves are cut into groups with a time check between
+COMPILE_WAVE = 8
+
+
 def store_for(out: Path, spec_name: str) -> ChunkStore:
     return ChunkStore(Path(out) / SWEEP_DIR / spec_name)
 
@@ -152,8 +158,9 @@ def run_specs(
         return any(c in pending for c in range(u.first_chunk, u.first_chunk + u.num_chunks))
 
     # wave 1: for each distinct program, the units of its first evaluator (same view, head and
-    # program: one evaluator inside sweep.run) — distinct programs compile side by side;
-    # wave 2: the rest, whose programs are then in the persistent compilation cache
+    # program: one evaluator inside sweep.run) — distinct programs compile side by side,
+    # COMPILE_WAVE programs per wave; wave 2: the rest, whose programs are then in the
+    # persistent compilation cache
     first_group: dict[tuple, tuple] = {}
     first, rest = [], []
     for u, cs in units:
@@ -163,20 +170,31 @@ def run_specs(
         chosen = first_group.setdefault(_program(u, cs), group)
         (first if chosen == group else rest).append((u, cs))
     waves: list[tuple[int, list]] = []
-    for group in (first, rest):
-        by_size: dict[int, list] = {}
+    for group, per_wave in ((first, COMPILE_WAVE), (rest, None)):
+        by_size: dict[int, dict[tuple, list]] = {}
         for u, cs in group:
-            by_size.setdefault(cs, []).append(u)
-        waves += sorted(by_size.items())
+            by_size.setdefault(cs, {}).setdefault(_program(u, cs), []).append(u)
+        for cs, programs in sorted(by_size.items()):
+            lists = list(programs.values())
+            step = per_wave or len(lists)
+            waves += [(cs, sum(lists[i : i + step], [])) for i in range(0, len(lists), step)]
     t0 = time.time()
+    longest_compile = [0.0]
+
+    def compiled(started: float) -> None:  # the wave's compiles are done: its chunks start
+        last[0] = time.time()
+        longest_compile[0] = max(longest_compile[0], last[0] - started)
+
     try:
         for cs, wave in waves:
-            if deadline is not None and time.time() > deadline:
+            now = time.time()
+            # a wave compiles (as long as the longest so far) and runs at least one chunk
+            if deadline is not None and now + 1.2 * (longest_compile[0] + longest[0]) > deadline:
                 raise OutOfTime
-            last[0] = time.time()
+            last[0] = now
             sweep_lib.run(
                 wave, pending, write_chunk, cs, preset.seed, rollout_config(preset),
-                progress=progress, impl=impl, compiled=lambda: last.__setitem__(0, time.time()),
+                progress=progress, impl=impl, compiled=lambda t=now: compiled(t),
             )  # fmt: skip
         stats.complete = True
     except OutOfTime:
