@@ -20,7 +20,6 @@ import jax
 import numpy as np
 
 from mjx_cf import distributed, sweep_args
-from mjx_cf.env import warp_backend
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.metrics import io as metrics_io
@@ -82,9 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     if primary:
         pending_mask[store.pending_chunks(total_chunks)] = 1
     pending = set(np.flatnonzero(distributed.broadcast(pending_mask)).tolist())
-    device = metrics_io.describe_device()
-    if sweep.impl == "warp":
-        device["warp_graph_mode"] = warp_backend.graph_mode_name()
+    device = metrics_io.describe_device(sweep.impl)
     if primary:
         print(
             f"sweep: {len(units)} units, {total_chunks} chunks ({len(pending)} to run), "

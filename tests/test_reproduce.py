@@ -365,9 +365,8 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
     longest chunk so far: a long compile before the chunks must not count as a chunk (it made
     `--max-minutes` stop after one chunk on the GPU plan), and a chunk that is long must. Distinct
     programs compile `COMPILE_WAVE` per wave, and a wave starts only if its compile (as long as
-    the longest so far) and a chunk fit."""
+    the longest so far) and a chunk fit. On a fake clock: no sleeps, no dependence on load."""
     import dataclasses
-    import time
     from types import SimpleNamespace
 
     from mjx_cf.reproduce import execute
@@ -383,13 +382,13 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
     def fake_run(
         units, pending, write_chunk, cs, seed, cfg, progress=None, impl="jax", compiled=None
     ):
-        time.sleep(compile_s)  # the wave's compiles
+        now[0] += compile_s  # the wave's compiles
         if compiled is not None:
             compiled()
         for u in units:
             for c in range(u.first_chunk, u.first_chunk + u.num_chunks):
                 if c in pending:
-                    time.sleep(chunk_s)
+                    now[0] += chunk_s
                     write_chunk(c, [{"seed": 0}])
 
     written = []
@@ -405,15 +404,17 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
             spec=SimpleNamespace(name="s"),
         )
     ]
+    now = [1000.0]
+    monkeypatch.setattr(execute, "time", SimpleNamespace(time=lambda: now[0]))
     monkeypatch.setattr(execute.sweep_lib, "run", fake_run)
     preset = SimpleNamespace(seed=0, max_steps=10, wait_steps=1, replan=1)
     monkeypatch.setattr(execute, "rollout_config", lambda p: None)
     compile_s, chunk_s = 0.6, 0.01
-    stats = execute.run_specs(planned, [store], preset, deadline=time.time() + 1.0)
+    stats = execute.run_specs(planned, [store], preset, deadline=now[0] + 1.0)
     assert stats.complete and written == list(range(6))  # 0.6 s compile + 6 x 0.01 s < 1 s
     written.clear()
     compile_s, chunk_s = 0.0, 0.3
-    stats = execute.run_specs(planned, [store], preset, deadline=time.time() + 1.1)
+    stats = execute.run_specs(planned, [store], preset, deadline=now[0] + 1.1)
     assert not stats.complete and written == [0, 1, 2]  # at 0.9 s a fourth would end at 1.26
     # three distinct programs (three batches), one per wave: 0.4 s compile each; before the third
     # wave (at ~0.82 s) its compile would end past the deadline
@@ -429,8 +430,8 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
         for i in range(3)
     ]
     compile_s, chunk_s = 0.4, 0.01
-    stats = execute.run_specs(three, [store] * 3, preset, deadline=time.time() + 1.0)
+    stats = execute.run_specs(three, [store] * 3, preset, deadline=now[0] + 1.0)
     assert not stats.complete and written == [0, 0]  # each spec's chunk 0: two waves of three
     written.clear()
-    stats = execute.run_specs(three, [store] * 3, preset, deadline=time.time() + 2.0)
+    stats = execute.run_specs(three, [store] * 3, preset, deadline=now[0] + 2.0)
     assert stats.complete and written == [0, 0, 0]

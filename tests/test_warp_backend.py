@@ -166,6 +166,10 @@ def test_graph_mode_names(monkeypatch):
     if jax.default_backend() == "cpu":
         assert W.graph_mode() is None  # MJX's CPU choice
         assert W.graph_mode_name() == "auto"  # what results record, without warp-lang
+        from mjx_cf.metrics.io import describe_device
+
+        assert describe_device("warp")["warp_graph_mode"] == "auto"
+        assert "warp_graph_mode" not in describe_device("jax")
         with pytest.raises(ValueError, match="on a CPU use auto or none"):
             W.graph_mode_name("warp")
     assert W.graph_mode_name("None ") == "none"

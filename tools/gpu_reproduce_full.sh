@@ -8,7 +8,7 @@
 # of `reproduce --resume --max-minutes`, and leaves OUT/full.tar.gz (the run without its JAX
 # compile cache): save it as .repro/$PRESET.tar.gz for the next call or session. OUT holds at
 # most 8 files, so the report comes back inside that tarball and as OUT/REPRODUCTION.md.
-# Planned work (counted on a CPU, 2026-12-20): 90,500 trials, 35.6M simulated control steps,
+# Planned work (`python tools/reproduce_plan.py full`, on a CPU, 2026-12-20): 90,500 trials, 35.6M simulated control steps,
 # 122 units, 56 distinct programs (2 heads x 4 programs x 7 buckets: ~12 min of compiling on a
 # 16-core host at the rate of 2026-12-20's suite, 7 in 89 s); they compile 8 per wave, with a
 # time check between waves, into the run's compile cache, which stays in /tmp/repro_full while

@@ -341,9 +341,10 @@ def host_cpu() -> dict[str, Any]:
     }
 
 
-def describe_device() -> dict[str, Any]:
+def describe_device(impl: str = "jax") -> dict[str, Any]:
     """The JAX devices of this process (of every process, in a multi-process run: then with
-    ``num_processes``): backend, count, kinds and a one-line summary."""
+    ``num_processes``): backend, count, kinds and a one-line summary; with ``impl="warp"`` also
+    the Warp graph mode the physics runs under (``env.warp_backend.graph_mode_name``)."""
     import jax
 
     devices = jax.devices()
@@ -359,6 +360,10 @@ def describe_device() -> dict[str, Any]:
     if jax.process_count() > 1:
         out["num_processes"] = jax.process_count()
         out["summary"] += f" in {jax.process_count()} processes"
+    if impl == "warp":
+        from mjx_cf.env.warp_backend import graph_mode_name
+
+        out["warp_graph_mode"] = graph_mode_name()
     return out
 
 

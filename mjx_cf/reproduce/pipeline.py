@@ -17,7 +17,6 @@ from typing import Any
 
 import jax
 
-from mjx_cf.env import warp_backend
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.metrics.io import command_line, describe_device
 from mjx_cf.reproduce import analysis, execute, experiments, report, tuning
@@ -147,9 +146,7 @@ def reproduce(
         root.write_run(config)
     cache = enable_compile_cache(out / COMPILE_CACHE)
     deadline = None if max_seconds is None else t0 + max_seconds - REPORT_RESERVE_S
-    device = describe_device()
-    if impl == "warp":
-        device["warp_graph_mode"] = warp_backend.graph_mode_name()
+    device = describe_device(impl)
     log(
         f"reproduce: preset {preset.name}, out {out}, device {device['summary']}, physics {impl}, "
         f"JAX cache {cache}"

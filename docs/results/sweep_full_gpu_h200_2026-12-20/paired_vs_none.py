@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 
 from mjx_cf.metrics import io as mio
-from mjx_cf.metrics import tables
+from mjx_cf.metrics import stats, tables
 
 HERE = Path(__file__).parent
 records = []
@@ -28,3 +28,24 @@ print(
 )
 print("tested by `mjx_cf.metrics.tables.mcnemar_table` (`paired_vs_none.py`).\n")
 print(tables.mcnemar_table(records).to_markdown())
+
+# Tab. II: CF-Focused against CF-Spatial, unguided, paired on (task index, seed)
+none = [r for r in records if r["guidance"] == "none"]
+spatial = {(r["task_index"], r["seed"]): r for r in none if r["suite"] == "libero_cf_spatial"}
+focused = {
+    (r["task_index"], r["seed"]): r for r in none if r["suite"] == "libero_cf_spatial_focused"
+}
+pairs = sorted(set(spatial) & set(focused))
+print("\n### Tab. II: CF-Focused vs CF-Spatial, no guidance, paired on (task, seed)\n")
+print(
+    "| metric | pairs | CF-Spatial | CF-Focused | b (Spatial only) | c (Focused only) | exact McNemar p |"
+)
+print("|---|---|---|---|---|---|---|")
+for m in ("faithful_grounding", "faithful_success"):
+    b = sum(bool(spatial[k][m]) and not focused[k][m] for k in pairs)
+    c = sum(bool(focused[k][m]) and not spatial[k][m] for k in pairs)
+    rs = 100 * sum(bool(spatial[k][m]) for k in pairs) / len(pairs)
+    rf = 100 * sum(bool(focused[k][m]) for k in pairs) / len(pairs)
+    print(
+        f"| {m} | {len(pairs)} | {rs:.1f}% | {rf:.1f}% | {b} | {c} | {stats.mcnemar_exact(b, c):.4f} |"
+    )
