@@ -48,7 +48,7 @@ import numpy as np
 from benchmarks import _common as B
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.evaluate.runner import Evaluator, make_trials
-from mjx_cf.evaluate.sweep import Unit, guided_apply_for, policies_for
+from mjx_cf.evaluate.sweep import Unit, guided_apply_for, policies_for, single_branch_params
 from mjx_cf.guidance.cag import GuidanceConfig, cag_mix, make_guided_apply, null_tokens_like
 from mjx_cf.policies import model as model_lib
 from mjx_cf.scenes.compile import NUM_FEATURES, NUM_TOKENS
@@ -125,7 +125,10 @@ def build_policies(batch, heads, variants, flow_mode):
             if name == "naive_tf":
                 apply, params = make_two_call_apply(single), (p_vla, p_vla)
             elif name == "naive_va":
-                apply, params = make_two_call_apply(single), (p_vla, prior.params)
+                apply, params = (
+                    make_two_call_apply(single),
+                    (p_vla, single_branch_params("none", prior.params)),
+                )
             elif name == "cag_tf_2b":
                 apply, params = shared_params_tf(vla, head, flow_mode)
             else:

@@ -8,13 +8,16 @@ import pytest
 from flax import nnx
 
 from mjx_cf.guidance import (
+    MODALITIES,
     GuidanceConfig,
     ScheduleParams,
+    apply_modality,
     blind_observation,
     cag_mix,
     guidance_params,
     make_guided_apply,
     make_guided_policy,
+    modality_mask,
     schedule_omega,
     stack_params,
 )
@@ -263,6 +266,34 @@ def test_single_branch_variants_and_ablations():
     np.testing.assert_array_equal(blind["object_mask"], obs["object_mask"])
     np.testing.assert_array_equal(blind["proprio"], obs["proprio"])
     assert float(jnp.abs(expected["language_only"] - expected["none"]).max()) > 1e-3
+
+
+@pytest.mark.parametrize("head", ["l1", "flow"])
+def test_single_branch_variants_share_one_program_with_a_traced_modality(head):
+    obs, tokens, rng = make_inputs()
+    config = GuidanceConfig(variant="none", head=head, flow_steps=K, clip=(head == "l1"))
+    guided = make_guided_apply(APPLY[head], config, encode_fn, velocity_fn)
+    chex.clear_trace_counter()  # chex counts by function, across the parametrized heads
+    traced = jax.jit(chex.assert_max_traces(n=1)(guided))
+    seen = {
+        "none": (obs, tokens),
+        "vision_only": (obs, jnp.zeros_like(tokens)),
+        "language_only": (blind_observation(obs), tokens),
+    }
+    for variant in MODALITIES:
+        _, static = build(variant, head)
+        got = traced(PARAMS_C, obs, tokens, rng, jnp.float32(2.0), modality=modality_mask(variant))
+        # one compiled program (traced params, another program than the static variant's with
+        # its params as constants: equal up to float rounding) ...
+        np.testing.assert_allclose(got, static(obs, tokens, rng, jnp.float32(2.0)), atol=ATOL)
+        # ... whose masked inputs are exactly the variant's: selected, not scaled
+        o, t = jax.jit(apply_modality)(obs, tokens, modality_mask(variant))
+        chex.assert_trees_all_equal((o, t), seen[variant])
+    with pytest.raises(ValueError, match="single-branch variant"):
+        modality_mask("tf")
+    two = make_guided_apply(APPLY[head], GuidanceConfig(variant="tf", head=head, flow_steps=K))
+    with pytest.raises(ValueError, match="drop modality"):
+        two(PARAMS_C, obs, tokens, rng, 2.0, modality=modality_mask("none"))
 
 
 def test_progress_schedule_inside_policy_and_clip():

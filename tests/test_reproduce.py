@@ -3,8 +3,8 @@
 Compiles are shared through module-scoped fixtures. The scripted expert runs once with its goal
 row (0 = the instruction, 1 = the training task) a traced argument, so the faithful and the
 language-blind expert share one compile; its records also drive the whole analysis / claims /
-report stage (fast). The tiny reproduction end to end compiles four programs (none,
-vision_only, language_only, the two-branch guidance program): 2.5-6 minutes on a 2-core CPU,
+report stage (fast). The tiny reproduction end to end compiles two programs (the single-branch
+one for none / vision_only / language_only, the two-branch guidance one): minutes on a 2-core CPU,
 so its tests are `slow` (`pytest -m slow tests/test_reproduce.py`).
 """
 

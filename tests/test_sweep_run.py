@@ -1,6 +1,7 @@
 """`python -m mjx_cf.sweep` end to end, as a user runs it (short horizon): the run writes its
 report and records; a run killed after some chunks continues with `--resume` and ends with the
-same records as an uninterrupted run; the two-branch variants share one compiled program."""
+same records as an uninterrupted run; the single-branch variants share one compiled program, and
+so do the two-branch variants."""
 
 from __future__ import annotations
 
@@ -15,10 +16,10 @@ from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.policies import checkpoint as ckpt
 
 ARGS = [
-    "--suite", "libero_cf_spatial", "--trials", "1", "--guidance", "none", "tf", "--omega", "0,2",
+    "--suite", "libero_cf_spatial", "--trials", "1", "--guidance", "none", "vision_only", "tf", "--omega", "0,2",
     "--max-steps", "24", "--chunk-size", "8", "--seed", "5",
 ]  # fmt: skip
-CHUNKS = 2 + 4  # none: 15 trials (omega 1 only); tf: 15 x 2 omegas = 30 trials; 8 per chunk
+CHUNKS = 2 + 2 + 4  # none, vision_only: 15 trials each (omega 1 only); tf: 15 x 2 omegas; 8 a chunk
 
 
 class Killed(Exception):
@@ -41,7 +42,8 @@ def uninterrupted(tmp_path_factory):
 def test_sweep_end_to_end(uninterrupted, capsys):
     assert sweep.main([*ARGS, "--out", str(uninterrupted)]) == 0
     printed = capsys.readouterr().out
-    assert "(2 compiled programs," in printed  # none + one program for every two-branch variant
+    # one program for the single-branch variants (a traced modality mask), one for the two-branch
+    assert "(2 compiled programs," in printed
     # the one CF-Spatial instruction past 12 words is named, with what the policy misses
     assert (
         "next to the cookie box and place it on the plate' is read as its first 12 words "
@@ -51,8 +53,8 @@ def test_sweep_end_to_end(uninterrupted, capsys):
     for name in ("results.json", "trials.csv", "report.md", "run.json"):
         assert (uninterrupted / name).is_file(), name
     rows = _rows(uninterrupted)
-    assert len(rows) == 15 + 30
-    assert {r["guidance"] for r in rows} == {"none", "tf"}
+    assert len(rows) == 15 + 15 + 30
+    assert {r["guidance"] for r in rows} == {"none", "vision_only", "tf"}
     # the recorded command is the one that ran, pasteable into a shell
     command = json.loads((uninterrupted / "results.json").read_text())["config"]["command"]
     assert shlex.split(command) == [

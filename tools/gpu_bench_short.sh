@@ -17,13 +17,12 @@ b() {
   timeout -k 5 "$s" python -m "benchmarks.$n" "$@" --json "$OUT/$n.json" > "$LOG/$n.log" 2>&1
   echo "exit $?"; grep -v -i warp "$LOG/$n.log" | tail -n 25
 }
-# budgets from the 2026-12-15 H100 run: compiles there are 30-50 s per 3-4 rollout programs, so
-# each call times few variants (the rows already measured are in benchmarks/README.md)
-b 150 cag_step --batches 1024 --heads l1,flow --variants env,vla,cag_va,cag_tf,naive_va --steps 4 --repeats 1 --compile-threads 4
-b 100 env_throughput --batches 4096 --steps 20 --c-batch 64
+# the rows still missing after 2026-12-20 (the rows already measured are in benchmarks/README.md):
+# issue 4's benchmark 1 at batch 256 and 1024 for both heads and its benchmark 2's loop mode, then
+# issue 5's training rows; JAX physics (stage mujoco first: tools/gpu_warp_bench.sh --stage)
+b 240 cag_step --batches 256,1024 --heads l1,flow --variants env,vla,cag_va,cag_tf,naive_va --steps 4 --repeats 1 --compile-threads 8
+b 130 omega_sweep --trials 10 --modes loop --compile-threads 4
 b 100 train_throughput --presets tiny,default,large --heads l1,flow --variants vla --steps 200
-b 200 suite_throughput --trials 10 --compile-threads 10
-b 120 omega_sweep --trials 10 --modes loop --compile-threads 2
 # fidelity (MJX vs C MuJoCo) is device-independent in what it measures: run it on CPU
 tar -C "$LOG" -czf "$OUT/logs.tgz" .
 ls -l "$OUT"

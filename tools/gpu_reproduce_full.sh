@@ -8,9 +8,9 @@
 # of `reproduce --resume --max-minutes`, and leaves OUT/full.tar.gz (the run without its JAX
 # compile cache): save it as .repro/$PRESET.tar.gz for the next call or session. OUT holds at
 # most 8 files, so the report comes back inside that tarball and as OUT/REPRODUCTION.md.
-# Planned work (`python tools/reproduce_plan.py full`, on a CPU, 2026-12-20): 90,500 trials, 35.6M simulated control steps,
-# 122 units, 56 distinct programs (2 heads x 4 programs x 7 buckets: ~12 min of compiling on a
-# 16-core host at the rate of 2026-12-20's suite, 7 in 89 s); they compile 8 per wave, with a
+# Planned work (`python tools/reproduce_plan.py full`, on a CPU, 2026-12-21): 90,500 trials, 35.6M simulated control steps,
+# 122 units, 28 distinct programs (2 heads x {single-branch, two-branch} x 7 buckets: ~6 min of
+# compiling on a 16-core host at the rate of 2026-12-20's suite, 7 in 89 s); they compile 8 per wave, with a
 # time check between waves, into the run's compile cache, which stays in /tmp/repro_full while
 # the machine is warm but is not in the tarball (too large): a fresh machine compiles again.
 set -u
@@ -33,4 +33,8 @@ grep -v -i "overflow\|To disable\|^Module\|iterations limit\|^Warp 1\|CUDA Toolk
 grep -v -i "overflow\|iterations limit\|^Module" /tmp/repro_$PRESET.log | tr '\r' '\n' | grep -v "^trials:" > "$RUN/console_$(date +%H%M%S).log"
 tar -C "$RUN" --exclude=./.jax_cache -czf "$OUT/$PRESET.tar.gz" . && ls -l "$OUT/$PRESET.tar.gz"
 [ -f "$RUN/REPRODUCTION.md" ] && cp "$RUN/REPRODUCTION.md" "$OUT/"
+# the Warp kernel cache, with each bucket's specialised kernels, for the next fresh machine to carry
+# as .warp/kcache.tar.xz (tools/gpu_warp_bench.sh --stage unpacks it)
+tar -C "$HOME/.cache/warp" -cJf /tmp/kcache.tar.xz . 2>/dev/null \
+  && [ "$(stat -c %s /tmp/kcache.tar.xz)" -lt 40000000 ] && cp /tmp/kcache.tar.xz "$OUT/"
 exit $rc

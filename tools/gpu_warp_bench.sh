@@ -27,7 +27,7 @@ if [ "${1:-}" = "--pack" ]; then
     --exclude='mujoco/_render_filament*' -cf - . | xz -9e -T0) > .warp/mj.tar.xz || exit 1
   (cd "$W/warp" && tar --exclude=warp/tests --exclude=warp/examples --exclude='__pycache__' \
     --exclude=warp/bin/warp-clang.so -cf - warp warp_lang-*.dist-info | xz -9e -T0) > "$W/w.tar.xz" || exit 1
-  head -c 45000000 "$W/w.tar.xz" > .warp/q0; tail -c +45000001 "$W/w.tar.xz" > .warp/q1
+  head -c 40000000 "$W/w.tar.xz" > .warp/q0; tail -c +40000001 "$W/w.tar.xz" > .warp/q1
   (cd "$W" && sha256sum w.tar.xz | cut -d' ' -f1) > .warp/SHA256; ls -l .warp; exit 0
 fi
 if [ "${1:-}" = "--stage" ]; then

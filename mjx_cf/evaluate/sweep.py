@@ -9,8 +9,9 @@ the chunks without a complete file.
 Compiles: the two-branch variants (tf, dropout, va_lora, va) are one program — two parameter sets
 of one architecture stacked and vmapped with ``[instruction, null]`` (tf and dropout stack the VLA
 with itself, which is exactly the training-free branch pair) — so they share one compiled
-evaluator per (bucket, head) and differ only in the params passed to it: a sweep compiles once per
-bucket x head x {single-branch variant, two-branch}.
+evaluator per (bucket, head) and differ only in the params passed to it. The single-branch
+variants are one program too: the VLA with a traced modality mask (``guidance.MODALITIES``)
+passed beside its params. A sweep compiles once per bucket x head x {single-branch, two-branch}.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from mjx_cf.guidance.cag import (
     SINGLE_BRANCH_VARIANTS,
     GuidanceConfig,
     make_guided_apply,
+    modality_mask,
     stack_params,
 )
 from mjx_cf.policies import checkpoint as ckpt
@@ -181,8 +183,14 @@ def truncated_instructions(units: Sequence[Unit]) -> list[str]:
 
 
 def program_of(variant: str) -> str:
-    """The compiled program a variant runs on: the two-branch variants share 'two_branch'."""
-    return "two_branch" if variant in TWO_BRANCH_VARIANTS else variant
+    """The compiled program a variant runs on: 'two_branch' or 'single_branch'."""
+    return "two_branch" if variant in TWO_BRANCH_VARIANTS else "single_branch"
+
+
+def single_branch_params(variant: str, params) -> dict:
+    """The params a single-branch unit's program takes: the policy's and the variant's f32[2]
+    modality mask (traced, so none / vision_only / language_only share the program)."""
+    return {"policy": params, "modality": modality_mask(variant)}
 
 
 def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
@@ -190,11 +198,13 @@ def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
 
     Two-branch variants all run as stacked parameter sets (branch 0 = the conditional policy,
     branch 1 = the prior, or the same VLA for tf/dropout) vmapped with [instruction, null].
+    Single-branch variants all run as the VLA with the modality mask in its params
+    (``single_branch_params``).
     """
     gd = unit.cond.graphdef
     two = unit.guidance in TWO_BRANCH_VARIANTS
     gcfg = GuidanceConfig(
-        variant="va" if two else unit.guidance,
+        variant="va" if two else "none",
         head=unit.head,
         flow_mode=flow_mode if unit.head == "flow" else "final",
         schedule=schedule,
@@ -213,13 +223,19 @@ def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
     guided = make_guided_apply(apply_fn, gcfg, encode_fn, velocity_fn)
     if two:
         params = stack_params(unit.cond.params, (unit.uncond or unit.cond).params)
-    else:
-        params = unit.cond.params
 
-    def rollout_apply(params, obs, tokens, rng, omega, progress, touched):
-        return guided(params, obs, tokens, rng, omega, progress=progress, touched=touched)
+        def rollout_apply(params, obs, tokens, rng, omega, progress, touched):
+            return guided(params, obs, tokens, rng, omega, progress=progress, touched=touched)
 
-    return rollout_apply, params
+        return rollout_apply, params
+
+    def single_apply(params, obs, tokens, rng, omega, progress, touched):
+        return guided(
+            params["policy"], obs, tokens, rng, omega, progress=progress, touched=touched,
+            modality=params["modality"],
+        )  # fmt: skip
+
+    return single_apply, single_branch_params(unit.guidance, unit.cond.params)
 
 
 def run(

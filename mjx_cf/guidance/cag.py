@@ -25,6 +25,10 @@ Variants (static: they decide which branches exist), paper Tab. IV naming:
 ``vision_only``    Tab. I ablation "V only": the conditional branch with null tokens
 =================  =========================================================================
 
+The three single-branch variants differ only in what their policy sees (``MODALITIES``): the
+guided apply takes that mask as an optional traced input (``modality``), so a sweep runs all
+three on one compiled program per bucket and head.
+
 Flow-matching heads (``head='flow'``). Both branches always share the same noise:
 
 * ``flow_mode='final'`` (what the paper's code does): the two branches are full sampling calls
@@ -76,7 +80,14 @@ GUIDANCE_VARIANTS: dict[str, str] = {
 }
 SAME_PARAMS_VARIANTS: tuple[str, ...] = ("tf", "dropout")
 PRIOR_VARIANTS: tuple[str, ...] = ("va_lora", "va")
-SINGLE_BRANCH_VARIANTS: tuple[str, ...] = ("none", "language_only", "vision_only")
+# what a single-branch variant feeds its policy, as (instruction kept, objects' features kept):
+# an f32[2] input, so the three variants can run as one compiled program with the mask traced
+MODALITIES: dict[str, tuple[float, float]] = {
+    "none": (1.0, 1.0),
+    "language_only": (1.0, 0.0),
+    "vision_only": (0.0, 1.0),
+}
+SINGLE_BRANCH_VARIANTS: tuple[str, ...] = tuple(MODALITIES)
 HEADS: tuple[str, ...] = ("l1", "flow")
 FLOW_MODES: tuple[str, ...] = ("final", "velocity")
 
@@ -191,6 +202,30 @@ def blind_observation(obs: Obs) -> Obs:
     return {**obs, "objects": jnp.zeros_like(obs["objects"])}
 
 
+def modality_mask(variant: str) -> jax.Array:
+    """The f32[2] modality mask of a single-branch variant (see ``MODALITIES``).
+
+    Raises:
+        ValueError: ``variant`` is not a single-branch variant (names the ones that are).
+    """
+    if variant not in MODALITIES:
+        raise ValueError(
+            f"{variant!r} is not a single-branch variant; a modality mask exists for "
+            f"{', '.join(MODALITIES)} (two-branch variants always see both modalities)."
+        )
+    return jnp.asarray(MODALITIES[variant], jnp.float32)
+
+
+def apply_modality(obs: Obs, tokens: jax.Array, mask: jax.Array) -> tuple[Obs, jax.Array]:
+    """(obs, tokens) as a single-branch variant of ``mask`` sees them: the null instruction where
+    ``mask[0] == 0``, ``blind_observation`` where ``mask[1] == 0``, the inputs unchanged
+    otherwise (selected, not scaled: the kept inputs are the same bits)."""
+    mask = jnp.asarray(mask, jnp.float32)
+    tokens = jnp.where(mask[0] > 0, tokens, null_tokens_like(tokens))
+    blind = blind_observation(obs)
+    return {**obs, "objects": jnp.where(mask[1] > 0, obs["objects"], blind["objects"])}, tokens
+
+
 def stack_params(params_cond: Params, params_uncond: Params) -> Params:
     """Stacks two parameter sets of one architecture on a new leading axis of size 2.
 
@@ -284,11 +319,13 @@ def make_guided_apply(
 
     Returns:
         ``guided_apply(params, obs, tokens, rng, omega, progress=None, touched=None,
-        schedule_params=None) -> f32[B, H, 7]`` where ``params`` comes from
+        schedule_params=None, modality=None) -> f32[B, H, 7]`` where ``params`` comes from
         ``guidance_params``; ``obs`` is the batched observation dict, ``tokens`` i32[B, L],
         ``omega`` f32[] or f32[B], ``progress`` f32[B] episode progress in [0, 1],
-        ``touched`` bool[B] first-contact latch, ``schedule_params`` a ``ScheduleParams``.
-        Every argument is traced.
+        ``touched`` bool[B] first-contact latch, ``schedule_params`` a ``ScheduleParams``;
+        ``modality`` (single-branch variants only) an f32[2] mask that replaces the variant's
+        own (``modality_mask``), so one compiled program runs none / vision_only /
+        language_only. Every argument is traced.
 
     Raises:
         ValueError: velocity mixing requested without ``encode_fn`` / ``velocity_fn``.
@@ -360,15 +397,18 @@ def make_guided_apply(
         progress: jax.Array | None = None,
         touched: jax.Array | None = None,
         schedule_params: ScheduleParams | None = None,
+        modality: jax.Array | None = None,
     ) -> jax.Array:
         batch = tokens.shape[0]
         null = null_tokens_like(tokens)
-        if variant == "none":
-            a = apply_fn(params, obs, tokens, rng)
-        elif variant == "vision_only":
-            a = apply_fn(params, obs, null, rng)
-        elif variant == "language_only":
-            a = apply_fn(params, blind_observation(obs), tokens, rng)
+        if not config.two_branch:
+            mask = modality_mask(variant) if modality is None else modality
+            a = apply_fn(params, *apply_modality(obs, tokens, mask), rng)
+        elif modality is not None:
+            raise ValueError(
+                f"modality masks apply to single-branch variants ({', '.join(MODALITIES)}); "
+                f"{variant!r} mixes two branches: drop modality."
+            )
         else:
 
             def omega_at(flow_time=None):

@@ -20,7 +20,6 @@ from pathlib import Path
 
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.evaluate.rollout import RolloutConfig
-from mjx_cf.guidance.cag import SINGLE_BRANCH_VARIANTS
 from mjx_cf.metrics.io import describe_device
 from mjx_cf.reproduce.experiments import PlannedSpec, split_of
 from mjx_cf.reproduce.presets import Preset
@@ -38,8 +37,9 @@ class OutOfTime(Exception):
 
 
 # distinct programs compiled per wave (the sweep compiles a wave's programs side by side on up to
-# 8 threads): the full preset has 56, ~12 minutes of compiling on a 16-core GPU host, more than
-# one 10-minute device command, so its first waves are cut into groups with a time check between
+# 8 threads): the full preset has 28, ~6 minutes of compiling on a 16-core GPU host (estimated),
+# too much to risk in one wave of a 10-minute device command, so its first waves are cut into
+# groups with a time check between
 COMPILE_WAVE = 8
 
 
@@ -86,9 +86,8 @@ def rollout_config(preset: Preset) -> Callable[[int], RolloutConfig]:
 
 
 def _program(unit: sweep_lib.Unit, chunk_size: int) -> tuple:
-    kind = unit.guidance if unit.guidance in SINGLE_BRANCH_VARIANTS else "two_branch"
     shape = min(chunk_size, len(unit.batch.task_index))
-    return (unit.head, kind, id(unit.batch.params), shape)
+    return (unit.head, sweep_lib.program_of(unit.guidance), id(unit.batch.params), shape)
 
 
 @dataclasses.dataclass

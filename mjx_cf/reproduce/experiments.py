@@ -12,7 +12,7 @@ apart in the records.
 
 Compiles: every unit is a *view* of one canonical ``TrialBatch`` per topology bucket that holds
 all the preset's tasks of the bucket (``make_view`` changes only which trials run), so units of
-one head and program (none / vision_only / language_only / two-branch) lower to one program
+one head and program (single-branch: none / vision_only / language_only; two-branch) lower to one program
 (compiled once, then read from JAX's persistent compilation cache), and units that run the same
 trials share one view object, hence one compiled evaluator inside ``evaluate.sweep.run``.
 """
