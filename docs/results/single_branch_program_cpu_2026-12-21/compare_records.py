@@ -1,6 +1,6 @@
 """Compares the per-trial records of two reproduce runs (every field of every trial).
 
-    python docs/results/single_branch_program_cpu_2026-12-21/compare_records.py /tmp/ab_old /tmp/ab_new
+python docs/results/single_branch_program_cpu_2026-12-21/compare_records.py /tmp/ab_old /tmp/ab_new
 """
 
 import glob
