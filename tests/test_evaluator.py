@@ -5,7 +5,8 @@
 - omega actually reaches the policy (different omegas give different rollouts), so the two
   checks above compare something that can differ;
 - tasks of one bucket with different horizons share the program, each trial counting only up to
-  its own horizon (task 0 is given an 8-step horizon here, task 1 keeps LIBERO's 220).
+  its own horizon (task 0 is given an 8-step horizon here, task 1 keeps LIBERO's 220);
+- the single-branch variants share one guided apply that feeds the VLA each variant's inputs.
 """
 
 from __future__ import annotations
@@ -162,3 +163,46 @@ def test_trials_are_tokenized_at_the_policys_length():
     (line,) = truncated_instructions([unit(24), unit(24)])  # once per instruction and length
     assert "without 'mug to right of caddy'" in line and "model.max_tokens=24" in line
     assert truncated_instructions([unit(40)]) == []
+
+
+def test_single_branch_units_share_one_apply_and_feed_the_vla_their_inputs(setup):
+    """The sweep's single-branch units (none / vision_only / language_only) run one program: the
+    VLA with the variant's modality mask in its params. Each must give the VLA that variant's
+    inputs (the null instruction, or the objects' features zeroed); the policy alone, no physics."""
+    import jax.numpy as jnp
+
+    from mjx_cf.evaluate.sweep import program_of
+    from mjx_cf.guidance import MODALITIES, blind_observation
+    from mjx_cf.policies import model as model_lib
+    from mjx_cf.scenes.compile import NUM_FEATURES, NUM_TOKENS
+
+    batch, _, _ = setup
+    vla, _ = policies_for("l1", "none", None, None)
+    n = 4
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    obs = {
+        "proprio": jax.random.uniform(k1, (n, 7), minval=-0.5, maxval=0.5),
+        "objects": 0.1 * jax.random.normal(k2, (n, NUM_TOKENS, NUM_FEATURES)),
+        "object_mask": jnp.ones((n, NUM_TOKENS), bool).at[:, -2:].set(False),
+    }
+    per_task = jnp.asarray(batch.tokens_for(vla.config))  # one row per task of the batch
+    tokens = per_task[jnp.arange(n) % per_task.shape[0]]
+    rng, progress, touched = jax.random.PRNGKey(1), jnp.zeros(n), jnp.zeros(n, bool)
+    seen = {
+        "none": (obs, tokens),
+        "vision_only": (obs, jnp.zeros_like(tokens)),
+        "language_only": (blind_observation(obs), tokens),
+    }
+    program, got = None, {}
+    for variant in MODALITIES:
+        apply, params = guided_apply_for(
+            Unit("l1", variant, batch, vla, None, 0, 1), "final", "constant"
+        )
+        assert program_of(variant) == "single_branch"
+        program = program or jax.jit(apply)  # the first unit's function runs every variant
+        got[variant] = program(params, obs, tokens, rng, jnp.float32(2.0), progress, touched)
+        want = jnp.clip(model_lib.apply_chunk(vla.graphdef, vla.params, *seen[variant], rng), -1, 1)
+        np.testing.assert_allclose(got[variant], want, atol=1e-5, rtol=0)
+    # the variants' inputs change the chunk, so the check above compares something that differs
+    for variant in ("vision_only", "language_only"):
+        assert float(jnp.abs(got[variant] - got["none"]).max()) > 1e-3
