@@ -123,6 +123,7 @@ def main(argv=None) -> int:
     if args.impl == "warp":
         from mjx_cf.env.warp_backend import WarpUnavailableError, require_warp
 
+        gpu_memory = W.share_gpu_memory()  # before anything starts JAX's backend
         try:
             require_warp()
         except WarpUnavailableError as e:
@@ -160,6 +161,7 @@ def main(argv=None) -> int:
         "bucket": key.name,
         "impl": args.impl,
         "warp_graph_mode": W.graph_mode_name() if args.impl == "warp" else None,
+        "xla_gpu_memory": gpu_memory if args.impl == "warp" else None,
         "substeps": C.SUBSTEPS,
         "timestep": C.TIMESTEP,
         "mjx": rows,

@@ -126,6 +126,7 @@ def main(argv=None) -> int:
     if bad:
         ap.error(f"--impls takes jax and/or warp, got {bad}")
     if "warp" in impls:
+        gpu_memory = W.share_gpu_memory()  # before anything starts JAX's backend
         try:
             import warp  # noqa: F401
         except ImportError:
@@ -152,6 +153,7 @@ def main(argv=None) -> int:
 
         config["warp"] = warp.config.version
         config["warp_graph_mode"] = str(W.graph_mode())
+        config["xla_gpu_memory"] = gpu_memory
     report = Report("physics_backends", "benchmarks.physics_backends", argv, args.json, config)
     print(
         f"# physics backends, {args.suite} bucket {key.name}, {report['device']}, {report['date']}"

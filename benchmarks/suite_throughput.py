@@ -63,10 +63,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     suites = B.parse_suites(args.suites)
+    gpu_memory = W.share_gpu_memory() if args.impl == "warp" else None  # before JAX starts
     rep = B.Report("suite_throughput", "benchmarks.suite_throughput", argv, args.json, vars(args))
     rep["suites"] = suites
     if args.impl == "warp":
         rep["warp_graph_mode"] = W.graph_mode_name()
+        rep["xla_gpu_memory"] = gpu_memory
     t_start = time.perf_counter()
     units = plan(suites, [args.head], [args.guidance], [args.omega], args.trials, args.chunk_size)
     setup_s = time.perf_counter() - t_start

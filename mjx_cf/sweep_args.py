@@ -396,10 +396,12 @@ def config_diff(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
 
 def check_impl(impl: str) -> None:
     """Raises SweepArgError for an unknown physics backend, or warp without warp-lang or with an
-    unknown $MJX_CF_WARP_GRAPH_MODE."""
+    unknown $MJX_CF_WARP_GRAPH_MODE. For warp, first turns JAX's GPU preallocation off so that
+    Warp has room (`warp_backend.share_gpu_memory`)."""
     if impl not in IMPLS:
         raise SweepArgError(f"Unknown --impl {impl!r}.{_close(impl, IMPLS)} Choose jax or warp.")
     if impl == "warp":
+        warp_backend.share_gpu_memory()  # before graph_mode() below starts JAX's backend
         try:
             warp_backend.require_warp()
         except warp_backend.WarpUnavailableError as e:

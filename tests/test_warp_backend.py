@@ -228,3 +228,49 @@ def test_gc_paused_restores_the_collector():
         assert not gc.isenabled()
     finally:
         gc.enable()
+
+
+def _fresh_python(code: str, **env: str) -> list[str]:
+    """Runs `code` in a new interpreter (JAX not started yet) without the user's XLA memory
+    variables, plus `env`; returns its printed lines."""
+    import os
+    import subprocess
+    import sys
+
+    clean = {k: v for k, v in os.environ.items() if k not in W.XLA_MEMORY_ENV}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env={**clean, **env}, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout.strip().splitlines()[-3:]  # (mjx prints whether it found Warp first)
+
+
+def test_warp_runs_turn_jax_gpu_preallocation_off_before_jax_starts():
+    """`--impl warp` turns JAX's 75% preallocation off (Warp's CUDA graphs ran out of memory at
+    16k trials on an H100 beside it) in `check_impl`, which the CLIs call before anything starts
+    JAX: importing the CLIs starts nothing; a user's setting is kept; once JAX has started the
+    variable would do nothing, so it is not set and the record says so."""
+    probe = (
+        "import os\n"
+        "from jax._src import xla_bridge\n"
+        "import mjx_cf.sweep, mjx_cf.reproduce.__main__, mjx_cf.scenes.__main__\n"
+        "import benchmarks.env_throughput, benchmarks.suite_throughput, benchmarks.physics_backends\n"
+        "from mjx_cf import sweep_args\n"
+        "from mjx_cf.env import warp_backend as W\n"
+        "{before}\n"
+        "print(xla_bridge.backends_are_initialized())\n"
+        "try:\n"
+        "    sweep_args.check_impl('warp')\n"
+        "except sweep_args.SweepArgError:\n"
+        "    pass  # no warp-lang here: the memory setting comes first all the same\n"
+        "print(os.environ.get('XLA_PYTHON_CLIENT_PREALLOCATE'))\n"
+        "print(W.share_gpu_memory())\n"
+    )
+    assert _fresh_python(probe.format(before="")) == ["False", "false", "preallocation off"]
+    assert _fresh_python(probe.format(before=""), XLA_PYTHON_CLIENT_MEM_FRACTION="0.4") == [
+        "False",
+        "None",
+        "user: XLA_PYTHON_CLIENT_MEM_FRACTION=0.4",
+    ]
+    late = _fresh_python(probe.format(before="import jax; jax.devices()"))
+    assert late == ["True", "None", "JAX already started (its default applies)"]

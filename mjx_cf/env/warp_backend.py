@@ -158,6 +158,43 @@ def put_model(mj_model: mujoco.MjModel, graph: str | None = None) -> mjx.Model:
     return model.replace(_impl=impl)
 
 
+# JAX reserves 75% of a GPU's memory when its backend starts; Warp allocates its own (the CUDA
+# graph it captures per program, its solver's scratch) from what is left. On an H100 (80 GB) the
+# CF-Spatial env at 16,384 trials failed in `wp_cuda_graph_create_exec` with "out of memory"
+# (2026-12-21), where an H200 (141 GB, so 35 GB left over) ran it (2026-12-20).
+XLA_MEMORY_ENV = (
+    "XLA_PYTHON_CLIENT_PREALLOCATE",
+    "XLA_PYTHON_CLIENT_MEM_FRACTION",
+    "XLA_PYTHON_CLIENT_ALLOCATOR",
+)
+
+
+def share_gpu_memory() -> str:
+    """Turns JAX's GPU memory preallocation off (XLA_PYTHON_CLIENT_PREALLOCATE=false), so JAX and
+    Warp both allocate what they use from the whole GPU. Needs no warp-lang; does nothing on a
+    machine without a GPU beyond setting the variable.
+
+    It takes effect only before JAX's backend starts (the first array or device query), so the
+    CLIs call it right after parsing their arguments; a setting of the user's (any of
+    `XLA_MEMORY_ENV`) is kept as it is.
+
+    Returns:
+      What holds, for the run's record: "preallocation off", "user: NAME=VALUE ...", or "JAX
+      already started (its default applies)".
+    """
+    from jax._src import xla_bridge  # backends_are_initialized has no public spelling
+
+    given = {k: os.environ[k] for k in XLA_MEMORY_ENV if k in os.environ}
+    if given == {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}:
+        return "preallocation off"  # (also the second call)
+    if given:
+        return "user: " + " ".join(f"{k}={v}" for k, v in given.items())
+    if xla_bridge.backends_are_initialized():
+        return "JAX already started (its default applies)"
+    os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+    return "preallocation off"
+
+
 def require_warp() -> None:
     try:
         import warp  # noqa: F401

@@ -344,7 +344,8 @@ def host_cpu() -> dict[str, Any]:
 def describe_device(impl: str = "jax") -> dict[str, Any]:
     """The JAX devices of this process (of every process, in a multi-process run: then with
     ``num_processes``): backend, count, kinds and a one-line summary; with ``impl="warp"`` also
-    the Warp graph mode the physics runs under (``env.warp_backend.graph_mode_name``)."""
+    the Warp graph mode the physics runs under (``env.warp_backend.graph_mode_name``) and the
+    XLA GPU memory variables set (``warp_backend.share_gpu_memory``)."""
     import jax
 
     devices = jax.devices()
@@ -361,9 +362,10 @@ def describe_device(impl: str = "jax") -> dict[str, Any]:
         out["num_processes"] = jax.process_count()
         out["summary"] += f" in {jax.process_count()} processes"
     if impl == "warp":
-        from mjx_cf.env.warp_backend import graph_mode_name
+        from mjx_cf.env.warp_backend import XLA_MEMORY_ENV, graph_mode_name
 
         out["warp_graph_mode"] = graph_mode_name()
+        out["xla_gpu_memory"] = {k: os.environ[k] for k in XLA_MEMORY_ENV if k in os.environ}
     return out
 
 

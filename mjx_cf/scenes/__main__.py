@@ -43,8 +43,9 @@ def _check(suites: list[str], trials: int, impl: str) -> int:
     from mjx_cf.evaluate.check import check_tasks  # heavy (jax, mujoco): only for `check`
 
     if impl == "warp":
-        from mjx_cf.env.warp_backend import WarpUnavailableError, require_warp
+        from mjx_cf.env.warp_backend import WarpUnavailableError, require_warp, share_gpu_memory
 
+        share_gpu_memory()  # before anything starts JAX's backend
         try:
             require_warp()
         except WarpUnavailableError as e:
