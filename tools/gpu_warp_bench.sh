@@ -4,7 +4,7 @@
 # warp-lang 1.18.0 (149 MB wheel) and the mujoco wheels (35 MB) do not fit one device call's 64 MiB
 # carry next to the tracked tree (~14 MB). They travel repacked as xz tarballs of the installed
 # packages (mujoco without its studio app, filament renderer and mjx test data: 7 MB; warp without
-# tests, examples and the CPU-only warp-clang.so: 79 MB, in 2 parts), over 2 consecutive calls
+# tests, examples and the CPU-only warp-clang.so: 79 MB, in 2 parts of 42 and 37 MB), over 2 consecutive calls
 # while the machine is warm; `--stage` unpacks mujoco into /tmp/site and copies each part to /tmp:
 #   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 SHA256
 #   call 1, carry [.warp/mj.tar.xz, .warp/q0]:  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
@@ -27,7 +27,9 @@ if [ "${1:-}" = "--pack" ]; then
     --exclude='mujoco/_render_filament*' -cf - . | xz -9e -T0) > .warp/mj.tar.xz || exit 1
   (cd "$W/warp" && tar --exclude=warp/tests --exclude=warp/examples --exclude='__pycache__' \
     --exclude=warp/bin/warp-clang.so -cf - warp warp_lang-*.dist-info | xz -9e -T0) > "$W/w.tar.xz" || exit 1
-  head -c 40000000 "$W/w.tar.xz" > .warp/q0; tail -c +40000001 "$W/w.tar.xz" > .warp/q1
+  # split at 42 MB so that each call, with the tracked tree (16.4 MB on 2026-12-21), stays under
+  # the 64 MiB carry limit: call 1 mj + q0 = 48.9 MB, call 2 q1 + SHA256 + kcache (12 MB) = 49.2 MB
+  head -c 42000000 "$W/w.tar.xz" > .warp/q0; tail -c +42000001 "$W/w.tar.xz" > .warp/q1
   (cd "$W" && sha256sum w.tar.xz | cut -d' ' -f1) > .warp/SHA256; ls -l .warp; exit 0
 fi
 if [ "${1:-}" = "--stage" ]; then
