@@ -170,6 +170,9 @@ def test_graph_mode_names(monkeypatch):
 
         assert describe_device("warp")["warp_graph_mode"] == "auto"
         assert "warp_graph_mode" not in describe_device("jax")
+        monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.3")  # recorded as it is
+        assert describe_device("warp")["xla_gpu_memory"]["XLA_PYTHON_CLIENT_MEM_FRACTION"] == "0.3"
+        assert "xla_gpu_memory" not in describe_device("jax")
         with pytest.raises(ValueError, match="on a CPU use auto or none"):
             W.graph_mode_name("warp")
     assert W.graph_mode_name("None ") == "none"

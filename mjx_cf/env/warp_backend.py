@@ -169,6 +169,11 @@ XLA_MEMORY_ENV = (
 )
 
 
+def xla_memory_settings() -> dict[str, str]:
+    """The `XLA_MEMORY_ENV` variables set in this process, as the run records them."""
+    return {k: os.environ[k] for k in XLA_MEMORY_ENV if k in os.environ}
+
+
 def share_gpu_memory() -> str:
     """Turns JAX's GPU memory preallocation off (XLA_PYTHON_CLIENT_PREALLOCATE=false), so JAX and
     Warp both allocate what they use from the whole GPU. Needs no warp-lang; does nothing on a
@@ -184,7 +189,7 @@ def share_gpu_memory() -> str:
     """
     from jax._src import xla_bridge  # backends_are_initialized has no public spelling
 
-    given = {k: os.environ[k] for k in XLA_MEMORY_ENV if k in os.environ}
+    given = xla_memory_settings()
     if given == {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}:
         return "preallocation off"  # (also the second call)
     if given:

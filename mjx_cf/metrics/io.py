@@ -362,10 +362,10 @@ def describe_device(impl: str = "jax") -> dict[str, Any]:
         out["num_processes"] = jax.process_count()
         out["summary"] += f" in {jax.process_count()} processes"
     if impl == "warp":
-        from mjx_cf.env.warp_backend import XLA_MEMORY_ENV, graph_mode_name
+        from mjx_cf.env.warp_backend import graph_mode_name, xla_memory_settings
 
         out["warp_graph_mode"] = graph_mode_name()
-        out["xla_gpu_memory"] = {k: os.environ[k] for k in XLA_MEMORY_ENV if k in os.environ}
+        out["xla_gpu_memory"] = xla_memory_settings()
     return out
 
 
