@@ -1,7 +1,10 @@
 """The evaluator's batching contracts, with the bundled checkpoints on two CF-Spatial tasks:
 
 - a vmapped omega sweep gives, trial for trial, what a loop over omega gives, from one compile;
-- trials sharded over 8 (forced host CPU) devices give what one device gives;
+- trials sharded over 8 (forced host CPU) devices give what one device gives (with the
+  early-exit loop, whose stopping test is reduced across the devices);
+- the early-exit loop gives every metric of the full scan, at fewer steps when the chunk's
+  trials all stop early;
 - omega actually reaches the policy (different omegas give different rollouts), so the two
   checks above compare something that can differ;
 - tasks of one bucket with different horizons share the program, each trial counting only up to
@@ -101,7 +104,7 @@ def test_sharded_over_eight_devices_equals_one_device(setup, single):
     batch, apply, params = setup
     assert jax.device_count() == 8, "tests/conftest.py forces 8 host devices"
     ev1, swept, _, _, _ = single
-    ev4 = Evaluator(batch, CFG, apply, seed=3)
+    ev4 = Evaluator(batch, CFG, apply, seed=3, early_exit=True)
     assert ev4.num_devices == 8
     n = len(batch.task_index)
     sel = np.arange(n - 1)  # 11 trials: the chunk is padded to 16 = a multiple of the mesh
@@ -121,6 +124,28 @@ def test_sharded_over_eight_devices_equals_one_device(setup, single):
     for f in latches:
         differs |= (a[f] != b[f]).reshape(len(sel), -1).any(axis=1)
     assert differs.sum() <= 1, f"latched outcomes differ on trials {np.flatnonzero(differs)}"
+
+
+def test_early_exit_loop_gives_the_full_scans_metrics_in_fewer_steps(setup, single):
+    """The sweep's loop stops once no trial of the chunk is active (done, or past its own
+    horizon). A done trial's metrics are frozen, so every metric must equal the full scan's; a
+    chunk of the 8-step task's trials alone must stop after its wait + 8 steps, a chunk with the
+    220-step task must run the whole 60-step cap."""
+    batch, apply, params = setup
+    _, swept, _, _, _ = single
+    ev = Evaluator(batch, CFG, apply, seed=3, num_devices=1, early_exit=True)
+    n = len(batch.task_index)
+    full, ran = ev.run_chunk(params, np.arange(n), n, with_steps=True)
+    short = np.flatnonzero(batch.task_index == 0)
+    part, ran_short = ev.run_chunk(params, short, n, with_steps=True)  # padded: same program
+    assert ran == CFG.wait_steps + CFG.max_steps
+    assert ran_short == CFG.wait_steps + SHORT
+    for f in dataclasses.fields(swept):
+        want = np.asarray(getattr(swept, f.name))
+        np.testing.assert_array_equal(np.asarray(getattr(full, f.name)), want, err_msg=f.name)
+        np.testing.assert_array_equal(
+            np.asarray(getattr(part, f.name)), want[short], err_msg=f"{f.name} (short chunk)"
+        )
 
 
 def test_run_chunk_rejects_misshaped_omega(single):

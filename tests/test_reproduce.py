@@ -360,6 +360,55 @@ def test_paper_numbers_are_consistent_with_the_papers_averages():
 # ------------------------------------------------------------------------------- time budget
 
 
+def test_chunk_size_minimises_padded_cost_per_chunk_overhead():
+    """A bucket's chunk size: its smallest unit without a per-chunk overhead (nothing pads);
+    with one, the size minimising the sum over chunks of longest trial x (size + overhead),
+    checked against every size."""
+    from mjx_cf.reproduce.experiments import best_chunk_size
+
+    def units(*sizes, steps=1):
+        return [np.full(n, steps) for n in sizes]
+
+    assert best_chunk_size(units(540, 50, 50), cap=2000, overhead=0) == 50
+    assert best_chunk_size(units(540, 50, 50), cap=20, overhead=0) == 20
+    # 540: 3 chunks x 1,540 = 4,620; 270: 4 x 1,270 = 5,080; 50: 13 x 1,050 = 13,650
+    assert best_chunk_size(units(540, 50, 50), cap=2000, overhead=1000) == 540
+    # 5,000 trials under a 2,000 cap: 3 chunks, the smallest size that needs only 3
+    assert best_chunk_size(units(5000), cap=2000, overhead=1000) == 1667
+    # 1,000 short trials then 1,000 long ones: splitting them beats one chunk of all
+    mixed = [np.r_[np.full(1000, 230), np.full(1000, 530)]]
+    assert best_chunk_size(mixed, cap=2000, overhead=1000) == 1000
+    us = units(11340, 1800, 750, 250, 250, steps=290) + mixed
+
+    def cost(s):
+        return sum(np.maximum.reduceat(u, np.arange(0, len(u), s)).sum() for u in us) * (s + 1000)
+
+    assert cost(best_chunk_size(us, 2000, 1000)) == min(cost(s) for s in range(1, 2001))
+
+
+def test_full_preset_pads_each_bucket_to_one_chunk_shape():
+    """The GPU plan (CPU-side: no compile): one chunk shape per topology bucket, so the 2 heads
+    x 2 programs x 7 buckets stay 28 programs; no chunk larger than the preset's."""
+    from mjx_cf.reproduce import experiments
+    from mjx_cf.reproduce.execute import _program
+    from mjx_cf.reproduce.presets import get_preset
+
+    p = get_preset("full")
+    batches = experiments.canonical_batches(p)
+    sizes = experiments.chunk_sizes(p, batches)
+    assert all(1 <= s <= p.chunk_size for s in sizes)
+    policies = experiments.load_policies(p, None)
+    programs, shapes = set(), {}
+    specs = (*experiments.phase1_specs(p), *experiments.phase2_specs(p, {"l1": 2, "flow": 2}))
+    for spec in specs:
+        ps = experiments.plan_spec(spec, p, batches, sizes, policies)
+        for u, cs in zip(ps.units, ps.chunk_sizes, strict=True):
+            programs.add(_program(u, cs))
+            shapes.setdefault(id(u.batch.params), set()).add(_program(u, cs)[-1])
+            assert u.num_chunks == -(-len(u.batch.task_index) // cs)
+    assert len(programs) == 2 * 2 * len(batches) and all(len(v) == 1 for v in shapes.values())
+
+
 def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
     """`run_specs` stops between chunks when the next might overrun its deadline, judged by the
     longest chunk so far: a long compile before the chunks must not count as a chunk (it made
@@ -380,8 +429,9 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
         guidance: str = "none"
 
     def fake_run(
-        units, pending, write_chunk, cs, seed, cfg, progress=None, impl="jax", compiled=None
-    ):
+        units, pending, write_chunk, cs, seed, cfg, progress=None, impl="jax", compiled=None,
+        pad=False, evaluators=None,
+    ):  # fmt: skip
         now[0] += compile_s  # the wave's compiles
         if compiled is not None:
             compiled()
@@ -407,6 +457,8 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
     now = [1000.0]
     monkeypatch.setattr(execute, "time", SimpleNamespace(time=lambda: now[0]))
     monkeypatch.setattr(execute.sweep_lib, "run", fake_run)
+    # the next wave's compiles start ahead in threads (none here: fake_run charges them)
+    monkeypatch.setattr(execute.sweep_lib, "new_evaluators", lambda *a, **k: [])
     preset = SimpleNamespace(seed=0, max_steps=10, wait_steps=1, replan=1)
     monkeypatch.setattr(execute, "rollout_config", lambda p: None)
     compile_s, chunk_s = 0.6, 0.01

@@ -52,7 +52,7 @@ class Metrics:
     biased_success_step: jax.Array  # i32
     # i32: the most faithful-goal atoms that held at once (LIBERO-10's two-step goals: 1 = half)
     faithful_subgoals: jax.Array
-    invalid: jax.Array  # bool: a NaN/inf action or physics state was seen
+    invalid: jax.Array  # bool: a NaN/inf action or physics state was seen (while not done)
 
 
 @struct.dataclass
@@ -278,7 +278,7 @@ class Env:
             grasp_pos=jnp.where(first_now, grip, mt.grasp_pos),
             faithful_grounding=hit(state.task.targets[0]),
             biased_grounding=hit(state.task.targets[1]),
-            invalid=mt.invalid | bad,
+            invalid=mt.invalid | (bad & live),
         )
 
     # ----------------------------------------------------------- observation

@@ -40,13 +40,24 @@ def _expand(tree):
     return jax.tree.map(lambda x: x[None], tree)
 
 
-def make_rollout(env: Env, guided_apply: GuidedApply, cfg: RolloutConfig):
-    """Returns `rollout(params, task, tokens, rng, omega) -> Metrics` for one trial.
+def make_rollout(
+    env: Env, guided_apply: GuidedApply, cfg: RolloutConfig, axis_name: str | None = None
+):
+    """Returns `rollout(params, task, tokens, rng, omega, horizon) -> (Metrics, i32 steps)` for
+    one trial (`steps`: the control steps simulated, wait steps included).
 
-    One `lax.scan` over all `wait_steps + max_steps` control steps holds the only copy of
-    `env.step` in the program; the policy is queried under a `lax.cond` whose predicate depends on
-    the step index alone (not on the trial), so under `vmap` it stays a real branch: the policy
-    runs once every `replan` steps for the whole batch, as one fused call.
+    One loop over the `wait_steps + max_steps` control steps holds the only copy of `env.step`
+    in the program; the policy is queried under a `lax.cond` whose predicate depends on the step
+    index alone (not on the trial), so under `vmap` it stays a real branch: the policy runs once
+    every `replan` steps for the whole batch, as one fused call.
+
+    Without `axis_name` the loop is a `lax.scan` over all the steps. With it (the name of the
+    `vmap` axis over trials), the loop is a `lax.while_loop` that stops once no trial of the
+    batch is active (each is done, or past its own horizon): a done trial's metrics are frozen,
+    so they equal the full scan's, at fewer simulated steps when a batch's horizons fall short
+    of `max_steps` (a bucket's tasks of a shorter LIBERO horizon) or every trial reaches a goal.
+    The predicate is reduced over the batch (`psum`), so it stays unbatched and so does the
+    step index.
 
     Args:
       env: the bucket's Env (static).
@@ -54,6 +65,7 @@ def make_rollout(env: Env, guided_apply: GuidedApply, cfg: RolloutConfig):
         called here with a batch of one, so `vmap(rollout)` turns it into one fused call per query
         for the whole batch of trials.
       cfg: protocol settings.
+      axis_name: the trials' `vmap` axis name, for the early-exit loop; None: the full scan.
     """
     total = cfg.wait_steps + cfg.max_steps
     noop = jnp.asarray(NOOP, jnp.float32)
@@ -72,7 +84,7 @@ def make_rollout(env: Env, guided_apply: GuidedApply, cfg: RolloutConfig):
             touched[None],
         )[0]
 
-    def rollout(params, task, tokens, rng, omega, horizon=None) -> Metrics:
+    def rollout(params, task, tokens, rng, omega, horizon=None):
         horizon = cfg.max_steps if horizon is None else horizon
         k_reset, k_policy = jax.random.split(rng)
         state = env.reset(task, k_reset)
@@ -95,10 +107,23 @@ def make_rollout(env: Env, guided_apply: GuidedApply, cfg: RolloutConfig):
             s = s.replace(done=s.done | (i >= horizon))  # past its own horizon: metrics frozen
             return (env.step(s, a), chunk), None
 
-        (state, _), _ = jax.lax.scan(
-            body, (state, jnp.zeros(shape, jnp.float32)), jnp.arange(total)
-        )
-        return state.metrics
+        init = (state, jnp.zeros(shape, jnp.float32))
+        if axis_name is None:
+            (state, _), _ = jax.lax.scan(body, init, jnp.arange(total))
+            return state.metrics, jnp.int32(total)
+
+        def running(carry):
+            s, _, t = carry
+            active = ~s.done & (t - cfg.wait_steps < horizon)
+            return (t < total) & (jax.lax.psum(active.astype(jnp.int32), axis_name) > 0)
+
+        def step(carry):
+            s, chunk, t = carry
+            (s, chunk), _ = body((s, chunk), t)
+            return s, chunk, t + 1
+
+        state, _, steps = jax.lax.while_loop(running, step, (*init, jnp.int32(0)))
+        return state.metrics, steps
 
     return rollout
 

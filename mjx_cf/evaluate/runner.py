@@ -29,6 +29,9 @@ from mjx_cf.policies.tokenizer import VOCAB_SIZE, tokenize_batch
 from mjx_cf.scenes import compile as sc_compile
 from mjx_cf.scenes.registry import TaskSpec
 
+# the vmap axis over a chunk's trials (the early-exit loop reduces its predicate over it)
+TRIALS_AXIS = "trials"
+
 
 @dataclasses.dataclass(frozen=True)
 class TrialBatch:
@@ -134,10 +137,16 @@ class Evaluator:
         tokens: np.ndarray | None = None,
         impl: str = "jax",
         chunk_size: int | None = None,
+        early_exit: bool = False,
     ):
         """`impl` picks the physics (`Env`'s). MuJoCo Warp ("warp") sizes its contact pool for
         the trials of one call, so it needs `chunk_size` (every chunk then runs at that size) and
-        runs on one device (the first, unless `num_devices` asks for more: an error)."""
+        runs on one device (the first, unless `num_devices` asks for more: an error).
+
+        `early_exit` (policy rollouts): a chunk's loop stops once every trial in it is done or
+        past its own horizon (`rollout.make_rollout`'s `axis_name`); the metrics are the same,
+        `run_chunk(..., with_steps=True)` says how many control steps ran. Off: every chunk
+        simulates all `wait_steps + max_steps` (what the fixed-length benchmarks time)."""
         self.batch = batch
         self.seed = seed
         if impl == "warp" and num_devices is None:
@@ -164,7 +173,8 @@ class Evaluator:
         global_index = jnp.asarray(np.array([t.index for t in batch.tasks], np.int32))
         horizons = jnp.asarray(batch.horizons)
         if expert_row is None:
-            rollout = make_rollout(env, guided_apply, rollout_cfg)
+            axis = TRIALS_AXIS if early_exit else None
+            rollout = make_rollout(env, guided_apply, rollout_cfg, axis_name=axis)
 
             def one(policy_params, ti, trial, omega):
                 task = jax.tree.map(lambda x: x[ti], params_all)
@@ -173,11 +183,14 @@ class Evaluator:
         else:
             rollout = make_expert_rollout(env, rollout_cfg, expert_row)
 
+            total = rollout_cfg.wait_steps + rollout_cfg.max_steps
+
             def one(policy_params, ti, trial, omega):
                 task = jax.tree.map(lambda x: x[ti], params_all)
-                return rollout(task, trial_rng(seed, global_index[ti], trial), horizons[ti])
+                rng = trial_rng(seed, global_index[ti], trial)
+                return rollout(task, rng, horizons[ti]), jnp.int32(total)
 
-        self._fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+        self._fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0), axis_name=TRIALS_AXIS))
         self._compiled: dict[int, object] = {}
 
     def padded_size(self, chunk_size: int) -> int:
@@ -205,8 +218,11 @@ class Evaluator:
         self._compiled[size] = self._fn.lower(policy_params, *specs).compile()
         return time.time() - t0
 
-    def run_chunk(self, policy_params, sel: np.ndarray, chunk_size: int, omega=None):
-        """Metrics (host numpy) of trials `sel` (indices into the batch), padded to chunk_size.
+    def run_chunk(
+        self, policy_params, sel: np.ndarray, chunk_size: int, omega=None, with_steps: bool = False
+    ):
+        """Metrics (host numpy) of trials `sel` (indices into the batch), padded to chunk_size;
+        with `with_steps`, (metrics, control steps the chunk's loop simulated).
 
         `omega` (f32[len(batch)]) replaces the batch's guidance scales: a traced input, so any
         values reuse the compiled program.
@@ -227,8 +243,11 @@ class Evaluator:
             for x, dt in ((b.task_index, np.int32), (b.trial, np.int32), (om, np.float32))
         ]
         with warp_backend.gc_paused(self.impl):  # Warp's callbacks run until to_host returns
-            out = distributed.to_host(self._compiled.get(size, self._fn)(policy_params, *args))
-        return jax.tree.map(lambda x: x[:n], out)
+            out, steps = distributed.to_host(
+                self._compiled.get(size, self._fn)(policy_params, *args)
+            )
+        metrics = jax.tree.map(lambda x: x[:n], out)
+        return (metrics, int(steps[0])) if with_steps else metrics
 
 
 def chunks(num_trials: int, chunk_size: int) -> Iterator[np.ndarray]:

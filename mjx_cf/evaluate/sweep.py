@@ -238,6 +238,61 @@ def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
     return single_apply, single_branch_params(unit.guidance, unit.cond.params)
 
 
+def chunk_shape(chunk_size: int, unit_trials: int, pad: bool = False) -> int:
+    """The compiled trial count of a unit's chunks (``run``'s `pad`)."""
+    return chunk_size if pad else min(chunk_size, unit_trials)
+
+
+def _plan_work(
+    units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad
+):
+    """(work, to_compile) of ``run``: per unit with pending chunks (unit, chunks, evaluator,
+    params, chunk shape); and (evaluator, params, shape) of the evaluators built here (added to
+    `evaluators`), which need compiling."""
+    work, to_compile = [], []
+    for unit in units:
+        todo = [
+            c for c in range(unit.first_chunk, unit.first_chunk + unit.num_chunks) if c in pending
+        ]
+        if not todo:
+            continue
+        apply, params = guided_apply_for(unit, flow_mode, schedule)
+        key = (id(unit.batch), unit.head, program_of(unit.guidance), unit.cond.config, impl)
+        ev = evaluators.get(key)
+        size = chunk_shape(chunk_size, len(unit.batch.task_index), pad)
+        if ev is None:
+            tokens = unit.batch.tokens_for(unit.cond.config)
+            ev = Evaluator(
+                unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed, tokens=tokens,
+                impl=impl, chunk_size=size, early_exit=True,
+            )  # fmt: skip
+            evaluators[key] = ev
+            to_compile.append((ev, params, size))
+        work.append((unit, todo, ev, params, size))
+    return work, to_compile
+
+
+def new_evaluators(
+    units: Sequence[Unit],
+    pending: set[int],
+    chunk_size: int,
+    seed: int,
+    rollout_cfg: Callable[[int], RolloutConfig],
+    evaluators: dict,
+    flow_mode: str = "final",
+    schedule: str = "constant",
+    impl: str = "jax",
+    pad: bool = False,
+) -> list[tuple]:
+    """The evaluators ``run`` (same arguments) will need and `evaluators` lacks, built and added
+    to it, uncompiled: [(evaluator, params, chunk shape)]. A caller may compile them ahead
+    (``Evaluator.compile``, e.g. in a thread while other chunks run) and pass the same
+    `evaluators` to ``run``, which then compiles nothing."""
+    return _plan_work(
+        units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad
+    )[1]
+
+
 def run(
     units: Sequence[Unit],
     pending: set[int],
@@ -252,6 +307,7 @@ def run(
     evaluators: dict | None = None,
     impl: str = "jax",
     compiled: Callable[[], None] | None = None,
+    pad: bool = False,
 ) -> dict:
     """Runs the pending chunks of every unit; returns timing stats.
 
@@ -263,31 +319,15 @@ def run(
     threads (`compile_workers`, default: the host's cores, at most 8; XLA compiles release the
     GIL), then the chunks run in plan order; `compiled()`, if given, is called in between (so
     a caller timing its chunks can leave the compiles out). `impl` is the physics ("jax" or
-    "warp", `Env`'s).
+    "warp", `Env`'s). A unit smaller than `chunk_size` runs one chunk of its own size, or,
+    with `pad`, one chunk of `chunk_size` (padded: it shares the program of the bucket's larger
+    units, as the reproduction's chunk plans assume).
     """
     stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0, "compile_seconds": 0.0}
     evaluators = {} if evaluators is None else evaluators
-    work = []
-    to_compile = []
-    for unit in units:
-        todo = [
-            c for c in range(unit.first_chunk, unit.first_chunk + unit.num_chunks) if c in pending
-        ]
-        if not todo:
-            continue
-        apply, params = guided_apply_for(unit, flow_mode, schedule)
-        key = (id(unit.batch), unit.head, program_of(unit.guidance), unit.cond.config, impl)
-        ev = evaluators.get(key)
-        size = min(chunk_size, len(unit.batch.task_index))
-        if ev is None:
-            tokens = unit.batch.tokens_for(unit.cond.config)
-            ev = Evaluator(
-                unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed, tokens=tokens,
-                impl=impl, chunk_size=size,
-            )  # fmt: skip
-            evaluators[key] = ev
-            to_compile.append((ev, params, size))
-        work.append((unit, todo, ev, params))
+    work, to_compile = _plan_work(
+        units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad
+    )
     t0 = time.time()
     workers = compile_workers or min(8, os.cpu_count() or 1)
     with ThreadPoolExecutor(max(1, min(workers, len(to_compile)))) as ex:
@@ -296,19 +336,18 @@ def run(
     stats["compile_seconds"] = time.time() - t0
     if compiled is not None:
         compiled()
-    for unit, todo, ev, params in work:
+    for unit, todo, ev, params, size in work:
         n = len(unit.batch.task_index)
         for c in todo:
             k = c - unit.first_chunk
             sel = np.arange(k * chunk_size, min((k + 1) * chunk_size, n))
             t0 = time.time()
-            metrics = ev.run_chunk(params, sel, min(chunk_size, n))  # one shape per unit
+            metrics, ran = ev.run_chunk(params, sel, size, with_steps=True)  # one shape per unit
             dt = time.time() - t0
             extra = {"head": unit.head, "guidance": unit.guidance}
             recs = records(unit.batch, sel, metrics, extra)
             write_chunk(c, recs)
-            rc = rollout_cfg(unit.batch.max_steps)
-            steps = len(sel) * (rc.max_steps + rc.wait_steps)
+            steps = len(sel) * ran  # simulated: the loop stops once the chunk's trials are done
             stats["trials"] += len(sel)
             stats["control_steps"] += steps
             stats["seconds"] += dt

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from mjx_cf.evaluate import sweep as sweep_lib
@@ -86,7 +88,7 @@ def rollout_config(preset: Preset) -> Callable[[int], RolloutConfig]:
 
 
 def _program(unit: sweep_lib.Unit, chunk_size: int) -> tuple:
-    shape = min(chunk_size, len(unit.batch.task_index))
+    shape = sweep_lib.chunk_shape(chunk_size, len(unit.batch.task_index), pad=True)
     return (unit.head, sweep_lib.program_of(unit.guidance), id(unit.batch.params), shape)
 
 
@@ -180,24 +182,59 @@ def run_specs(
     t0 = time.time()
     longest_compile = [0.0]
 
-    def compiled(started: float) -> None:  # the wave's compiles are done: its chunks start
+    # the next wave's programs compile in background threads while this wave's chunks run
+    # (XLA compiles release the GIL; a GPU's chunks wait on the device), if that fits the
+    # deadline; MJX_CF_COMPILE_AHEAD=0 turns it off
+    ahead_on = os.environ.get("MJX_CF_COMPILE_AHEAD", "1") != "0"
+    pool = ThreadPoolExecutor(max(1, min(COMPILE_WAVE, os.cpu_count() or 1)))
+    ahead: list = [None]  # (evaluators, prefetch time, futures) of the next wave
+
+    def timed_compile(ev, params, size: int) -> float:
+        ev.compile(params, size)
+        return time.time()
+
+    def compiled(started: float, k: int) -> None:  # wave k's compiles are done: chunks start
         last[0] = time.time()
         longest_compile[0] = max(longest_compile[0], last[0] - started)
+        fits = deadline is None or last[0] + 1.2 * longest_compile[0] < deadline
+        if ahead_on and k + 1 < len(waves) and fits:
+            cs, wave = waves[k + 1]
+            evaluators: dict = {}
+            todo = sweep_lib.new_evaluators(
+                wave, pending, cs, preset.seed, rollout_config(preset), evaluators,
+                impl=impl, pad=True,
+            )  # fmt: skip
+            ahead[0] = (evaluators, time.time(), [pool.submit(timed_compile, *j) for j in todo])
 
     try:
-        for cs, wave in waves:
+        for k, (cs, wave) in enumerate(waves):
             now = time.time()
-            # a wave compiles (as long as the longest so far) and runs at least one chunk
-            if deadline is not None and now + 1.2 * (longest_compile[0] + longest[0]) > deadline:
-                raise OutOfTime
+            if ahead[0] is None:
+                # a wave compiles (as long as the longest so far) and runs at least one chunk
+                if (
+                    deadline is not None
+                    and now + 1.2 * (longest_compile[0] + longest[0]) > deadline
+                ):
+                    raise OutOfTime
+                evaluators, started = {}, now  # sweep.run compiles this wave's programs
+            else:  # compiled ahead: its compile time runs from the prefetch to the last one done
+                evaluators, started, futures = ahead[0]
+                ahead[0] = None
+                if futures:
+                    done = max(f.result() for f in futures)
+                    longest_compile[0] = max(longest_compile[0], done - started)
+                started = time.time()
             last[0] = now
             sweep_lib.run(
                 wave, pending, write_chunk, cs, preset.seed, rollout_config(preset),
-                progress=progress, impl=impl, compiled=lambda t=now: compiled(t),
+                progress=progress, impl=impl, compiled=lambda t=started, k=k: compiled(t, k),
+                pad=True, evaluators=evaluators,
             )  # fmt: skip
         stats.complete = True
     except OutOfTime:
         stats.complete = False
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
     stats.seconds = time.time() - t0
     return stats
 

@@ -137,8 +137,11 @@ def make_view(
     """The trials (task in ``keep`` x trial number x omega, omega fastest) of a canonical batch.
 
     Only ``task_index``, ``trial`` and ``omega`` change: the tasks, their params and tokens (the
-    compiled program's constants) stay those of ``batch``.
+    compiled program's constants) stay those of ``batch``. Tasks run shortest horizon first (in
+    ``keep`` order among equals), so a chunk holds trials of one horizon where it can: the
+    early-exit loop stops a chunk at its trials' longest horizon.
     """
+    keep = sorted(keep, key=lambda i: (batch.tasks[i].max_steps, keep.index(i)))
     nt, no = len(keep), len(omegas)
     return dataclasses.replace(
         batch,
@@ -192,18 +195,51 @@ def _unit_sizes(spec: Spec, preset: Preset, batches: Sequence[TrialBatch]):
 
 
 def chunk_sizes(preset: Preset, batches: Sequence[TrialBatch]) -> list[int]:
-    """Chunk size per canonical batch: the preset's, lowered to the batch's smallest unit.
+    """Chunk size per canonical batch (topology bucket), from the trials of its units.
 
-    Every unit of a batch then runs chunks of one shape, so units of one head and program
-    share one compiled program (a smaller unit would pad to its own, smaller shape). The
-    smallest unit does not depend on the selected omega, so the sizes are fixed from the start.
+    Every unit of a batch runs chunks of one shape (a smaller unit pads up to it), so units of
+    one head and program share one compiled program. With ``preset.chunk_overhead_trials`` 0,
+    that shape is the batch's smallest unit (nothing pads); otherwise ``best_chunk_size`` over
+    each unit's trial horizons (in ``make_view`` order). Units do not depend on the omega that
+    validation selects, so the sizes are fixed from the start (and chunk numbers are stable
+    across resumes).
     """
     dummy = {h: 1.0 for h in preset.heads}
-    sizes = [preset.chunk_size] * len(batches)
+    units: list[list[np.ndarray]] = [[] for _ in batches]
     for spec in (*phase1_specs(preset), *phase2_specs(preset, dummy)):
-        for *_, b, _keep, _om, n in _unit_sizes(spec, preset, batches):
-            sizes[b] = min(sizes[b], n)
-    return sizes
+        for *_, b, keep, _om, n in _unit_sizes(spec, preset, batches):
+            tasks = batches[b].tasks
+            steps = sorted(
+                min(tasks[i].max_steps, preset.max_steps or tasks[i].max_steps) for i in keep
+            )
+            units[b].append(np.repeat(np.asarray(steps) + preset.wait_steps, n // len(keep)))
+    return [
+        best_chunk_size(us, preset.chunk_size, preset.chunk_overhead_trials)
+        if us
+        else preset.chunk_size
+        for us in units
+    ]
+
+
+def best_chunk_size(units: Sequence[np.ndarray], cap: int, overhead: int) -> int:
+    """The chunk size, at most `cap`, for `units` (each: its trials' control steps, in chunk
+    order) that all run chunks of that size, the last chunk of each padded.
+
+    A chunk of s trials runs to its longest trial (the early-exit loop) and each of its steps
+    costs as much as ``s + overhead`` trials (``Preset.chunk_overhead_trials``), so the bucket
+    costs the sum over chunks of ``longest * (s + overhead)``; the size minimising it wins (the
+    largest of equals). `overhead` 0: the smallest unit (capped), which pads nothing.
+    """
+    smallest = min(min(len(u) for u in units), cap)
+    if overhead <= 0:
+        return smallest
+    longest = max(len(u) for u in units)
+
+    def cost(s: int) -> tuple[float, int]:
+        steps = sum(float(np.maximum.reduceat(u, np.arange(0, len(u), s)).sum()) for u in units)
+        return steps * (s + overhead), -s
+
+    return min(range(1, min(cap, longest) + 1), key=cost)
 
 
 @dataclasses.dataclass

@@ -42,7 +42,13 @@ class Preset:
         tasks: ``((suite, (task index, ...)), ...)`` to run a subset of a suite's tasks
             (a suite not listed runs all its tasks).
         max_steps: horizon cap (None: each suite's protocol horizon).
-        chunk_size: trials per chunk file; chunks of one shape share one compile.
+        chunk_size: trials per chunk file at most; chunks of one shape share one compile.
+        chunk_overhead_trials: the fixed cost of running one chunk, in trials: a chunk of s
+            trials is taken to cost as much as ``s + chunk_overhead_trials`` (its control step
+            has a floor whatever the batch). Each topology bucket's chunk size then minimises
+            the bucket's padded cost (``experiments.chunk_sizes``); smaller units of the bucket
+            pad to it. 0: each bucket runs chunks of its smallest unit (no padding; right where
+            the cost is the trials, a CPU).
         scenes: layouts shown in Fig. 2a and the Tab. VIII breakdown.
         replan: actions executed per policy chunk (as ``python -m mjx_cf.sweep``).
         wait_steps: no-op steps before the policy acts (LIBERO-CF's reference: 10).
@@ -61,6 +67,7 @@ class Preset:
     tasks: tuple[tuple[str, tuple[int, ...]], ...] = ()
     max_steps: int | None = None
     chunk_size: int = 512
+    chunk_overhead_trials: int = 0
     scenes: tuple[str, ...] = ("libero_spatial/0", "libero_spatial/6", "libero_spatial/9")
     replan: int = 4
     wait_steps: int = 10
@@ -88,8 +95,8 @@ class Preset:
             problems.append("omega_grid must be a non-empty tuple of values >= 0")
         if min(self.trials, self.val_trials, self.chunk_size, self.replan) < 1:
             problems.append("trials, val_trials, chunk_size and replan must be >= 1")
-        if self.wait_steps < 0:
-            problems.append("wait_steps must be >= 0")
+        if self.wait_steps < 0 or self.chunk_overhead_trials < 0:
+            problems.append("wait_steps and chunk_overhead_trials must be >= 0")
         if self.trials > VAL_TRIAL_OFFSET:
             problems.append(f"trials must be <= {VAL_TRIAL_OFFSET} (validation trial numbers)")
         if self.max_steps is not None and self.max_steps < 1:
@@ -154,6 +161,10 @@ PRESETS: Mapping[str, Preset] = {
         trials=50,
         val_trials=10,
         chunk_size=2000,
+        # MuJoCo Warp on an H200 (2026-12-20, benchmarks/README.md, suite_throughput): a control
+        # step of the policy in the loop took 7.4-9.6 ms at 10-100 trials and 17-21 ms at
+        # 1,050-1,700 trials, ~8 us per trial over a ~8 ms floor: the floor is ~1,000 trials
+        chunk_overhead_trials=1000,
     ),
 }
 
