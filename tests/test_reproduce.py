@@ -388,7 +388,11 @@ def test_chunk_size_minimises_padded_cost_per_chunk_overhead():
 
 def test_full_preset_pads_each_bucket_to_one_chunk_shape():
     """The GPU plan (CPU-side: no compile): one chunk shape per topology bucket, so the 2 heads
-    x 2 programs x 7 buckets stay 28 programs; no chunk larger than the preset's."""
+    x 2 programs x 7 buckets stay 28 programs; no chunk larger than the preset's; units smaller
+    than their bucket's size pad up to it, and the plan has fewer chunks than cutting each
+    bucket at its smallest unit (chunk_overhead_trials 0) gives."""
+    import dataclasses
+
     from mjx_cf.reproduce import experiments
     from mjx_cf.reproduce.execute import _program
     from mjx_cf.reproduce.presets import get_preset
@@ -396,17 +400,26 @@ def test_full_preset_pads_each_bucket_to_one_chunk_shape():
     p = get_preset("full")
     batches = experiments.canonical_batches(p)
     sizes = experiments.chunk_sizes(p, batches)
+    unpadded = experiments.chunk_sizes(dataclasses.replace(p, chunk_overhead_trials=0), batches)
     assert all(1 <= s <= p.chunk_size for s in sizes)
     policies = experiments.load_policies(p, None)
-    programs, shapes = set(), {}
+    programs, chunks, chunks_unpadded, padded = set(), 0, 0, 0
     specs = (*experiments.phase1_specs(p), *experiments.phase2_specs(p, {"l1": 2, "flow": 2}))
     for spec in specs:
-        ps = experiments.plan_spec(spec, p, batches, sizes, policies)
-        for u, cs in zip(ps.units, ps.chunk_sizes, strict=True):
-            programs.add(_program(u, cs))
-            shapes.setdefault(id(u.batch.params), set()).add(_program(u, cs)[-1])
-            assert u.num_chunks == -(-len(u.batch.task_index) // cs)
-    assert len(programs) == 2 * 2 * len(batches) and all(len(v) == 1 for v in shapes.values())
+        for plan, per in ((sizes, "new"), (unpadded, "old")):
+            ps = experiments.plan_spec(spec, p, batches, plan, policies)
+            for u, cs in zip(ps.units, ps.chunk_sizes, strict=True):
+                n = len(u.batch.task_index)
+                assert u.num_chunks == -(-n // cs)
+                if per == "new":
+                    programs.add(_program(u, cs))
+                    chunks += u.num_chunks
+                    padded += n < cs
+                else:
+                    chunks_unpadded += u.num_chunks
+                    assert n >= cs  # overhead 0: nothing pads
+    assert len(programs) == 2 * 2 * len(batches)
+    assert padded > 0 and chunks < chunks_unpadded
 
 
 def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
