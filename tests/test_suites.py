@@ -157,7 +157,23 @@ def rollouts():
     return get
 
 
-@pytest.mark.parametrize("key, tasks", GROUPS, ids=[_bucket_id(g) for g in GROUPS])
+def _reset_cases():
+    """Every bucket. Of the buckets holding only LIBERO-10 / CF-Long tasks (2-4 tasks each, one
+    30-40 s compile each on the CI CPU) the default run keeps the smallest; the others are
+    `slow`, which keeps the default suite nearer its 20-minute budget."""
+    long_only = [g for g in GROUPS if {t.suite for t in g[1]} <= {"libero_10", "libero_cf_long"}]
+    keep = min(long_only, key=lambda g: len(g[1]), default=None)
+    return [
+        pytest.param(
+            *g,
+            id=_bucket_id(g),
+            marks=[pytest.mark.slow] if g in long_only and g is not keep else [],
+        )
+        for g in GROUPS
+    ]
+
+
+@pytest.mark.parametrize("key, tasks", _reset_cases())
 def test_every_task_resets_and_steps_without_nan(rollouts, key, tasks):
     scene, (q0, qpos, obs, invalid, steps), traces = rollouts(key, tasks)
     n = len(tasks)

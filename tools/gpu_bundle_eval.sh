@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The GPU recipe end to end in resumable device calls (each <= 10 min, machine kept warm):
-#   [SET='heads=l1 ...'] bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]   (SET: bundle --set overrides)
+#   [SET='heads=l1 ...'] [GUIDANCE='none'] bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]
+#   (SET: bundle --set overrides; GUIDANCE: the sweep's --guidance, default none va vision_only
+#   language_only; mujoco staged first: tools/gpu_warp_bench.sh --stage, PYTHONPATH=/tmp/site:$PWD)
 # 1. trains the `default` bundle preset (python -m mjx_cf.bundle; demo groups and finished runs
 #    are cached in runs/gpu_bundle, so a call that runs out of time resumes in the next one),
 # 2. once it is exported, evaluates those checkpoints (L1 head, evaluation seed 7) on CF-Spatial
@@ -10,7 +12,7 @@
 #    (chunks in runs/gpu_eval: resumed by the next call).
 # writes OUT/bundle.log, OUT/checkpoints.tgz, OUT/manifests.tgz, OUT/sweep.log, OUT/report.tgz
 set -uo pipefail
-OUT=${1:?out dir}; DEADLINE=${2:-560}; TRIALS=${3:-10}
+OUT=${1:?out dir}; DEADLINE=${2:-560}; TRIALS=${3:-10}; GUIDANCE=${GUIDANCE:-none va vision_only language_only}
 T0=$(date +%s); left() { echo $(( DEADLINE - ($(date +%s) - T0) )); }
 export PYTHONUNBUFFERED=1
 WORK=$PWD/runs/gpu_bundle; RUN=$PWD/runs/gpu_eval
@@ -24,7 +26,7 @@ if [ "$rc" != 0 ]; then echo "bundle unfinished (exit $rc): call again to resume
 tar -czf "$OUT/checkpoints.tgz" mjx_cf/checkpoints
 if [ -f "$RUN/run.json" ]; then R=--resume; else R=--overwrite; fi
 { time timeout $(( $(left) - 15 )) python -m mjx_cf.sweep --out "$RUN" $R --suite cf_spatial libero_spatial libero_object libero_goal libero_10 \
-    --trials "$TRIALS" --omega 1.5,2 --guidance none va vision_only language_only --chunk-size 4096 ; } 2>&1 \
+    --trials "$TRIALS" --omega 1.5,2 --guidance $GUIDANCE --chunk-size 4096 ; } 2>&1 \
   | grep -v -i "warp\|trial/s\]\|trials_per_s" | tee -a "$OUT/sweep.log"
 tar -C "$RUN" -czf "$OUT/report.tgz" $(cd "$RUN" && ls -d report.md results.json trials.csv run.json tables figures 2>/dev/null)
 ls -la "$OUT"
