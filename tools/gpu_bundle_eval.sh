@@ -14,18 +14,18 @@
 set -uo pipefail
 OUT=${1:?out dir}; DEADLINE=${2:-560}; TRIALS=${3:-10}; GUIDANCE=${GUIDANCE:-none va vision_only language_only}
 T0=$(date +%s); left() { echo $(( DEADLINE - ($(date +%s) - T0) )); }
-export PYTHONUNBUFFERED=1
+export PYTHONUNBUFFERED=1; PY=${PYTHON:-python3}  # the device image has python3, not always python
 WORK=$PWD/runs/gpu_bundle; RUN=$PWD/runs/gpu_eval
 mkdir -p "$OUT" "$WORK"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
-{ time timeout $(( $(left) - 30 )) python -m mjx_cf.bundle --work "$WORK" --preset default --jobs 4 --export ${SET:+--set $SET} ; } 2>&1 \
+{ time timeout $(( $(left) - 30 )) $PY -m mjx_cf.bundle --work "$WORK" --preset default --jobs 4 --export ${SET:+--set $SET} ; } 2>&1 \
   | grep -v -i "warp\|it/s\]\|ep/s\]" | tee -a "$OUT/bundle.log"
 rc=${PIPESTATUS[0]}
 tar -C "$WORK" -czf "$OUT/manifests.tgz" $(cd "$WORK" && ls data/*/manifest.json runs/*/DONE 2>/dev/null)
 if [ "$rc" != 0 ]; then echo "bundle unfinished (exit $rc): call again to resume"; ls -la "$OUT"; exit 0; fi
 tar -czf "$OUT/checkpoints.tgz" mjx_cf/checkpoints
 if [ -f "$RUN/run.json" ]; then R=--resume; else R=--overwrite; fi
-{ time timeout $(( $(left) - 15 )) python -m mjx_cf.sweep --out "$RUN" $R --suite cf_spatial libero_spatial libero_object libero_goal libero_10 \
+{ time timeout $(( $(left) - 15 )) $PY -m mjx_cf.sweep --out "$RUN" $R --suite cf_spatial libero_spatial libero_object libero_goal libero_10 \
     --trials "$TRIALS" --omega 1.5,2 --guidance $GUIDANCE --chunk-size 4096 ; } 2>&1 \
   | grep -v -i "warp\|trial/s\]\|trials_per_s" | tee -a "$OUT/sweep.log"
 tar -C "$RUN" -czf "$OUT/report.tgz" $(cd "$RUN" && ls -d report.md results.json trials.csv run.json tables figures 2>/dev/null)
