@@ -158,16 +158,21 @@ def rollouts():
 
 
 def _reset_cases():
-    """Every bucket. Of the buckets holding only LIBERO-10 / CF-Long tasks (2-4 tasks each, one
-    30-40 s compile each on the CI CPU) the default run keeps the smallest; the others are
-    `slow`, which keeps the default suite nearer its 20-minute budget."""
-    long_only = [g for g in GROUPS if {t.suite for t in g[1]} <= {"libero_10", "libero_cf_long"}]
-    keep = min(long_only, key=lambda g: len(g[1]), default=None)
+    """Every bucket. The default run keeps the fewest buckets that hold a task of every suite
+    (largest first: three buckets, 94 tasks); the others, holding 2-4 LIBERO-10 / CF-Long /
+    CF-OOD tasks each at one 30-40 s compile each on the CI CPU, are `slow`, which keeps the
+    default suite nearer its 20-minute budget (`pytest -m slow` checks them)."""
+    keep, covered = [], set()
+    for g in sorted(GROUPS, key=lambda g: -len(g[1])):
+        suites = {t.suite for t in g[1]}
+        if not suites <= covered:
+            keep.append(g)
+            covered |= suites
     return [
         pytest.param(
             *g,
             id=_bucket_id(g),
-            marks=[pytest.mark.slow] if g in long_only and g is not keep else [],
+            marks=[] if any(g is k for k in keep) else [pytest.mark.slow],
         )
         for g in GROUPS
     ]
