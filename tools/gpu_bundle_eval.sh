@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # The GPU recipe end to end in resumable device calls (each <= 10 min, machine kept warm):
-#   [SET='heads=l1 ...'] [GUIDANCE='none'] [WORK=dir RUN=dir] bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]
+#   [SET='heads=l1 ...'] [GUIDANCE='none'] [BUNDLE_WORK=dir EVAL_RUN=dir] bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]
 #   (SET: bundle --set overrides; GUIDANCE: the sweep's --guidance, default none va vision_only
-#   language_only; mujoco staged first: tools/gpu_warp_bench.sh --stage, PYTHONPATH=/tmp/site:$PWD)
+#   language_only; BUNDLE_WORK / EVAL_RUN: another recipe's dirs, its demo groups reused when
+#   runs/gpu_bundle/data/*.parts is copied into BUNDLE_WORK/data first; finish one recipe's calls
+#   before the other's: both export into mjx_cf/checkpoints, which the sweep evaluates;
+#   mujoco staged first: tools/gpu_warp_bench.sh --stage, PYTHONPATH=/tmp/site:$PWD)
 # 1. trains the `default` bundle preset (python -m mjx_cf.bundle; demo groups and finished runs
 #    are cached in runs/gpu_bundle, so a call that runs out of time resumes in the next one),
 # 2. once it is exported, evaluates those checkpoints (L1 head, evaluation seed 7) on CF-Spatial
@@ -15,7 +18,7 @@ set -uo pipefail
 OUT=${1:?out dir}; DEADLINE=${2:-560}; TRIALS=${3:-10}; GUIDANCE=${GUIDANCE:-none va vision_only language_only}
 T0=$(date +%s); left() { echo $(( DEADLINE - ($(date +%s) - T0) )); }
 export PYTHONUNBUFFERED=1; PY=${PYTHON:-python3}  # the device image has python3, not always python
-WORK=${WORK:-$PWD/runs/gpu_bundle}; RUN=${RUN:-$PWD/runs/gpu_eval}  # WORK / RUN: another recipe's dirs
+WORK=${BUNDLE_WORK:-$PWD/runs/gpu_bundle}; RUN=${EVAL_RUN:-$PWD/runs/gpu_eval}
 mkdir -p "$OUT" "$WORK"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
 { time timeout $(( $(left) - 30 )) $PY -m mjx_cf.bundle --work "$WORK" --preset default --jobs 4 --export ${SET:+--set $SET} ; } 2>&1 \
