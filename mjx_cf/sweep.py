@@ -31,6 +31,9 @@ from mjx_cf.scenes.registry import ALIASES, list_suites
 DEFAULT_SUITES = ("libero_cf_spatial",)
 DEFAULT_TRIALS = 1
 DEFAULT_GUIDANCE = ("none", "va")
+# trial batches and compiled programs kept across `main` calls in one process (a notebook, a
+# killed run resumed in the same interpreter, the tests): the same trials and protocol compile once
+PROGRAMS = sweep_lib.ProgramCache()
 
 
 def build_parser():
@@ -63,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         units = sweep_lib.plan(
             sweep.suites, sweep.heads, sweep.guidance, sweep.omega, sweep.trials, sweep.chunk_size,
-            sweep.policy, sweep.prior,
+            sweep.policy, sweep.prior, cache=PROGRAMS,
         )  # fmt: skip
         for u in units:  # the chunk length must cover --replan
             if u.cond.config.horizon < args.replan:
@@ -112,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     stats = sweep_lib.run(
         units, pending, store.write_chunk if primary else discard, sweep.chunk_size, sweep.seed,
         _rollout_cfg(sweep), flow_mode=sweep.flow_mode, schedule=sweep.schedule,
-        progress=progress, impl=sweep.impl,
+        progress=progress, impl=sweep.impl, evaluators=PROGRAMS.evaluators,
     )  # fmt: skip
     bar.close()
     if not primary:
@@ -132,8 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         if table.rows:  # as in the report: a table with no suite of its kind is left out
             tables.print_table(table)
     sps = stats["control_steps"] / max(stats["seconds"], 1e-9)
+    reused = f", {stats['reused']} kept from an earlier sweep" if stats["reused"] else ""
     print(
-        f"\n{len(records)} trials in {wall:.1f} s ({stats['compiles']} compiled programs, "
+        f"\n{len(records)} trials in {wall:.1f} s ({stats['compiles']} compiled programs{reused}, "
         f"{stats['compile_seconds']:.1f} s compiling in parallel; then {sps:,.0f} simulated control "
         f"steps/s) on {device['summary']}; report: {rep.markdown}"
     )

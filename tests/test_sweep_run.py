@@ -1,7 +1,8 @@
 """`python -m mjx_cf.sweep` end to end, as a user runs it (short horizon): the run writes its
 report and records; a run killed after some chunks continues with `--resume` and ends with the
-same records as an uninterrupted run; the single-branch variants share one compiled program, and
-so do the two-branch variants."""
+same records as an uninterrupted run (in one process: on the programs the earlier runs compiled);
+the single-branch variants share one compiled program, and so do the two-branch variants; the
+programs kept across sweeps are keyed on everything they bake in (seed, horizon, trials)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import pytest
 
 from mjx_cf import sweep, sweep_args
 from mjx_cf.evaluate import sweep as sweep_lib
+from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.policies import checkpoint as ckpt
 
 ARGS = [
@@ -98,10 +100,38 @@ def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeyp
     monkeypatch.setattr(sweep_args.ChunkStore, "write_chunk", real)
     # the same command without --resume is refused (nothing lost), with --resume it continues
     assert sweep.main([*ARGS, "--out", str(out)]) == 2
+    capsys.readouterr()
     assert sweep.main([*ARGS, "--out", str(out), "--resume"]) == 0
+    # same trials and protocol in the same process: the programs compiled before are reused
+    assert "(0 compiled programs, 2 kept from an earlier sweep," in capsys.readouterr().out
     assert sorted(store.completed_chunks()) == list(range(CHUNKS))
     assert _rows(out) == _rows(uninterrupted)
     # a resume with another protocol is refused, naming the key
     capsys.readouterr()
     assert sweep.main([*ARGS, "--max-steps", "30", "--out", str(out), "--resume"]) == 2
     assert "max_steps" in capsys.readouterr().err
+
+
+def test_kept_programs_are_keyed_on_what_they_bake_in():
+    """Builds evaluators (no compiling) through a ProgramCache as `sweep.main` does: the same
+    sweep again adds none, another seed or horizon adds its own, and trials pushed out of the
+    cache take their evaluators with them."""
+    cache = sweep_lib.ProgramCache(max_trial_sets=4)  # a plan here uses 2: omega 1, omegas 0,2
+
+    def keys(seed=5, max_steps=24, trials=1):
+        units = sweep_lib.plan(
+            ["libero_cf_spatial"], ["l1"], ["none", "tf"], [0.0, 2.0], trials, 8, cache=cache
+        )
+        cfg = RolloutConfig(max_steps=max_steps, wait_steps=2, replan=4)
+        sweep_lib.new_evaluators(units, set(range(8)), 8, seed, lambda m: cfg, cache.evaluators)
+        return set(cache.evaluators)
+
+    first = keys()
+    assert len(first) == 2  # single-branch + two-branch
+    assert keys() == first
+    assert len(keys(seed=6) - first) == 2
+    assert len(keys(max_steps=30)) == 6
+    keys(trials=2)  # a second plan: both kept
+    assert len(cache.evaluators) == 8
+    keys(trials=3)  # a third: the first plan's trial sets and their 6 evaluators go
+    assert len(cache.evaluators) == 4 and not set(cache.evaluators) & first

@@ -218,6 +218,10 @@ class Evaluator:
         self._compiled[size] = self._fn.lower(policy_params, *specs).compile()
         return time.time() - t0
 
+    def is_compiled(self, chunk_size: int) -> bool:
+        """Whether ``compile`` has built the program for chunks of `chunk_size`."""
+        return self._size(chunk_size) in self._compiled
+
     def run_chunk(
         self, policy_params, sel: np.ndarray, chunk_size: int, omega=None, with_steps: bool = False
     ):

@@ -12,6 +12,10 @@ with itself, which is exactly the training-free branch pair) — so they share o
 evaluator per (bucket, head) and differ only in the params passed to it. The single-branch
 variants are one program too: the VLA with a traced modality mask (``guidance.MODALITIES``)
 passed beside its params. A sweep compiles once per bucket x head x {single-branch, two-branch}.
+
+Across sweeps of one process (a notebook, a test session, a killed run resumed in the same
+interpreter), a ``ProgramCache`` keeps the trial batches and their compiled evaluators: a sweep
+with the same trials and protocol compiles nothing.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import dataclasses
 import functools
 import os
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -133,6 +138,35 @@ class Unit:
     num_chunks: int
 
 
+class ProgramCache:
+    """Trial batches and their compiled evaluators, kept across the sweeps of one process.
+
+    ``plan(..., cache=c)`` takes its batches from `c` (the same tasks, trials per task and
+    omegas give the same batch objects) and ``run(..., evaluators=c.evaluators)`` then finds
+    their programs compiled. The batches of the `max_trial_sets` most recently used (tasks,
+    trials, omegas) are kept (a plan uses one for its single-branch variants, one for the
+    two-branch); an older one is dropped with its evaluators."""
+
+    def __init__(self, max_trial_sets: int = 8):
+        self.max_trial_sets = max_trial_sets
+        self.evaluators: dict = {}
+        self._batches: OrderedDict[tuple, list[TrialBatch]] = OrderedDict()
+
+    def trials(self, tasks, trials: int, omegas) -> list[TrialBatch]:
+        """``make_trials(tasks, trials, omegas)``, or the batches it gave before."""
+        key = (tuple(tasks), int(trials), tuple(float(w) for w in omegas))
+        if key in self._batches:
+            self._batches.move_to_end(key)
+            return self._batches[key]
+        batches = self._batches[key] = make_trials(tasks, trials, omegas)
+        while len(self._batches) > self.max_trial_sets:
+            _, old = self._batches.popitem(last=False)
+            gone = {id(b) for b in old}
+            for k in [k for k in self.evaluators if k[0] in gone]:
+                del self.evaluators[k]
+        return batches
+
+
 def plan(
     suites: Sequence[str],
     heads: Sequence[str],
@@ -142,8 +176,11 @@ def plan(
     chunk_size: int,
     policy: str | None = None,
     prior: str | None = None,
+    cache: ProgramCache | None = None,
 ) -> list[Unit]:
-    """Every unit of a sweep, in a fixed order (so chunk numbers are stable across resumes)."""
+    """Every unit of a sweep, in a fixed order (so chunk numbers are stable across resumes).
+    With `cache`, batches a previous plan built for the same trials are reused (and with them,
+    in ``run``, their compiled programs)."""
     tasks = [t for s in suites for t in get_suite(s)]
     units = []
     next_chunk = 0
@@ -153,7 +190,9 @@ def plan(
             cond, uncond = policies_for(head, g, policy, prior)
             om = (1.0,) if g in SINGLE_BRANCH_VARIANTS else tuple(omegas)
             if om not in batches:
-                batches[om] = make_trials(tasks, trials, om)
+                batches[om] = (
+                    cache.trials(tasks, trials, om) if cache else make_trials(tasks, trials, om)
+                )
             for batch in batches[om]:
                 n = -(-len(batch.task_index) // chunk_size)
                 units.append(Unit(head, g, batch, cond, uncond, next_chunk, n))
@@ -257,17 +296,22 @@ def _plan_work(
         if not todo:
             continue
         apply, params = guided_apply_for(unit, flow_mode, schedule)
-        key = (id(unit.batch), unit.head, program_of(unit.guidance), unit.cond.config, impl)
-        ev = evaluators.get(key)
         size = chunk_shape(chunk_size, len(unit.batch.task_index), pad)
+        rcfg = rollout_cfg(unit.batch.max_steps)
+        # everything the program depends on but its inputs (params, trials, omega): `evaluators`
+        # may be a ProgramCache's, kept across sweeps with other seeds and protocols
+        program = (unit.head, program_of(unit.guidance), unit.cond.config, flow_mode, schedule)
+        key = (id(unit.batch), *program, impl, seed, rcfg, size)
+        ev = evaluators.get(key)
         if ev is None:
             tokens = unit.batch.tokens_for(unit.cond.config)
             ev = Evaluator(
-                unit.batch, rollout_cfg(unit.batch.max_steps), apply, seed=seed, tokens=tokens,
+                unit.batch, rcfg, apply, seed=seed, tokens=tokens,
                 impl=impl, chunk_size=size, early_exit=True,
             )  # fmt: skip
             evaluators[key] = ev
-            to_compile.append((ev, params, size))
+        if not ev.is_compiled(size) and all(ev is not c[0] for c in to_compile):
+            to_compile.append((ev, params, size))  # new, or a kept one whose compile was cut off
         work.append((unit, todo, ev, params, size))
     return work, to_compile
 
@@ -323,7 +367,8 @@ def run(
     with `pad`, one chunk of `chunk_size` (padded: it shares the program of the bucket's larger
     units, as the reproduction's chunk plans assume).
     """
-    stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0, "compile_seconds": 0.0}
+    stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0, "reused": 0}
+    stats["compile_seconds"] = 0.0
     evaluators = {} if evaluators is None else evaluators
     work, to_compile = _plan_work(
         units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad
@@ -333,6 +378,7 @@ def run(
     with ThreadPoolExecutor(max(1, min(workers, len(to_compile)))) as ex:
         list(ex.map(lambda a: a[0].compile(a[1], a[2]), to_compile))
     stats["compiles"] = len(to_compile)
+    stats["reused"] = len({id(w[2]) for w in work}) - len(to_compile)  # compiled by an earlier run
     stats["compile_seconds"] = time.time() - t0
     if compiled is not None:
         compiled()
