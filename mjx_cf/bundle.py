@@ -36,6 +36,7 @@ import jax
 
 from mjx_cf.data import demos
 from mjx_cf.evaluate.sweep import CHECKPOINT_DIR
+from mjx_cf.expert import expert as expert_lib
 from mjx_cf.policies import checkpoint as ckpt
 from mjx_cf.policies import config as config_lib
 from mjx_cf.policies import training
@@ -515,6 +516,7 @@ def install(
         "export_dtype": dtype,
         "lora_storage": lora_storage,
         "device": str(jax.devices()[0].device_kind),
+        "expert_revision": expert_lib.REVISION,  # of the demos the policies were trained on
     }
     (dest / "BUNDLE.json").write_text(json.dumps(meta, indent=2, default=str))
 

@@ -5,6 +5,8 @@ per-bucket parts. (Generating demos compiles the expert; that runs in `python -m
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -147,7 +149,7 @@ def test_overrides_parse_tuples():
     assert cfg.layout_suites == ("libero_spatial", "libero_goal") and cfg.lin_demos == 3
 
 
-def test_corpus_tags_follow_content_not_the_other_corpus_knobs():
+def test_corpus_tags_follow_content_not_the_other_corpus_knobs(monkeypatch):
     base = demos.DataConfig()
     more_lin = dataclasses.replace(base, lin_demos=base.lin_demos + 1)
     more_pre = dataclasses.replace(base, pretrain_tasks=base.pretrain_tasks + 4)
@@ -166,6 +168,10 @@ def test_corpus_tags_follow_content_not_the_other_corpus_knobs():
     assert all(
         demos.corpus_tag(noisy, c) != demos.corpus_tag(base, c) for c in ("pretrain", "finetune")
     )
+    # ... and so does another revision of the expert: its cached demos are not reused
+    tags = {c: demos.corpus_tag(base, c) for c in ("pretrain", "finetune")}
+    monkeypatch.setattr(demos.expert_lib, "REVISION", demos.expert_lib.REVISION + 1)
+    assert all(demos.corpus_tag(base, c) != t for c, t in tags.items())
 
 
 def test_tasks_whose_expert_rarely_finishes_in_time_are_named():
@@ -261,3 +267,28 @@ def test_recovery_corpus_appends_to_its_base_and_records_the_policy(tmp_path, mo
     assert dc["corpus"] == "recovery" and dc["takeover"] == [0.1, 0.5]
     assert dc["policy_checksum"] == ckpt.checksum(params) and dc["recovery_samples"] == 30
     assert dc["base"]["data_config"] == base_manifest["data_config"]
+
+
+def test_demo_flicker_counts_abandoned_grasps_and_low_reversals():
+    spec = importlib.util.spec_from_file_location(
+        "demo_flicker", Path(__file__).parents[1] / "tools/demo_flicker.py"
+    )
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    # episode 0: close, re-open, close, release (2 re-opens); down, up low, down, up high (1 zrev)
+    grip = [-1, 1, -1, 1, 1, -1, -1]
+    dz = [-0.5, 0.5, -0.5, 0.5, 0.0, 0.0, 0.0]
+    z = [0.10, 0.10, 0.10, 0.30, 0.30, 0.30, 0.30]
+    actions = np.zeros((8, 1, 7), np.float32)
+    actions[:7, 0, 6], actions[:7, 0, 2] = grip, dz
+    actions[7, 0, 6] = 1.0  # episode 1: one step of another task's closing, counted apart
+    arrays = {
+        "actions": actions,
+        "proprio": np.zeros((8, 7), np.float32),
+        "episode": np.array([0] * 7 + [1], np.int32),
+        "task_id": np.array([0] * 7 + [1], np.int32),
+    }
+    arrays["proprio"][:7, 2] = z
+    f = tool.flicker(arrays, 0)
+    assert (f["episodes"], f["steps"], f["reopen"], f["zrev"]) == (1, 7.0, 2.0, 1.0)
+    assert tool.flicker(arrays, 1)["reopen"] == 0.0

@@ -9,7 +9,8 @@
   checks above compare something that can differ;
 - tasks of one bucket with different horizons share the program, each trial counting only up to
   its own horizon (task 0 is given an 8-step horizon here, task 1 keeps LIBERO's 220);
-- the single-branch variants share one guided apply that feeds the VLA each variant's inputs.
+- the single-branch variants share one guided apply that feeds the VLA each variant's inputs;
+- a rollout with a per-step record (``tools/trace_trial.py``) is the evaluator's trial.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ from __future__ import annotations
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_cf.evaluate.rollout import RolloutConfig
-from mjx_cf.evaluate.runner import Evaluator, make_trials
+from mjx_cf.env.env import Env
+from mjx_cf.evaluate.rollout import NOOP, RolloutConfig, make_rollout
+from mjx_cf.evaluate.runner import Evaluator, make_trials, trial_rng
 from mjx_cf.evaluate.sweep import Unit, guided_apply_for, policies_for
 from mjx_cf.scenes.registry import get_suite
 
@@ -231,3 +234,31 @@ def test_single_branch_units_share_one_apply_and_feed_the_vla_their_inputs(setup
     # the variants' inputs change the chunk, so the check above compares something that differs
     for variant in ("vision_only", "language_only"):
         assert float(jnp.abs(got[variant] - got["none"]).max()) > 1e-3
+
+
+def test_a_recorded_rollout_is_the_evaluators_trial(setup, single):
+    """``make_rollout(record=...)``, unbatched, runs the trial the vmapped evaluator scored (the
+    same reset, rng and policy inputs: metrics equal up to float rounding of the batched policy
+    call), and records what was executed: no-ops while waiting, then the policy's actions."""
+    batch, apply, params = setup
+    _, swept, _, _, _ = single
+    env = Env(batch.scene)
+    rollout = make_rollout(env, apply, CFG, record=lambda s, a: {"action": a, "step": s.step})
+    j = int(np.flatnonzero((batch.task_index == 1) & (batch.omega == 1.0))[0])
+    ti, trial = int(batch.task_index[j]), int(batch.trial[j])
+    task = jax.tree.map(lambda x: x[ti], batch.params)
+    rng = trial_rng(3, batch.tasks[ti].index, trial)
+    args = (jnp.asarray(batch.tokens[ti]), rng, jnp.float32(batch.omega[j]), batch.horizons[ti])
+    metrics, steps, rec = jax.jit(rollout)(params, task, *args)
+    for f in (f for f in FIELDS if f != "grasp_pos"):
+        np.testing.assert_array_equal(getattr(metrics, f), np.asarray(getattr(swept, f))[j], f)
+    np.testing.assert_allclose(metrics.grasp_pos, np.asarray(swept.grasp_pos)[j], atol=1e-4)
+    total = CFG.wait_steps + CFG.max_steps
+    assert int(steps) == total and rec["action"].shape == (total, 7)
+    np.testing.assert_array_equal(rec["step"], np.arange(total))
+    np.testing.assert_array_equal(
+        rec["action"][: CFG.wait_steps], np.tile(NOOP, (CFG.wait_steps, 1))
+    )
+    assert np.abs(np.asarray(rec["action"][CFG.wait_steps :, :3])).max() > 0.1  # the policy moves
+    with pytest.raises(ValueError, match="full scan"):
+        make_rollout(env, apply, CFG, axis_name="trials", record=lambda s, a: a)

@@ -153,3 +153,44 @@ def test_block_gap_sees_what_the_closed_fingers_would_come_down_on():
     assert gap(edge, CARTON[2] + 0.001) == np.inf  # above it
     excluded = expert._block_gap(env, state, st, jnp.array([edge, 0.0]), 0.0, 0.003, 0.053, 0)
     assert float(excluded) == np.inf  # the pushed subject itself is no obstacle
+
+
+# ------------------------------------------------------------------ gates under the demos' noise
+# DART noise moves the mount ~5 mm a step, more than the fine tolerance (4 mm). The approach gate
+# and the closing gate have a wider band once engaged, so that a noisy demo does not flicker
+# between descending and rising, or closing and re-opening, at a handle or knob.
+
+TARGET = jnp.array([0.1, 0.2, 0.05])
+SAFE = 0.12  # hover height of the approach
+
+
+def _approach_at(offset_xy, z):
+    ee = TARGET + jnp.array([offset_xy, 0.0, z - TARGET[2]])
+    return expert._approach(ee, 0.0, TARGET, 0.0, SAFE, expert.XY_TOL_FINE, expert.OPEN_CMD)
+
+
+def test_a_low_approach_goes_on_for_a_fine_target_a_few_mm_off():
+    tol = expert.XY_TOL_FINE
+    off = 1.5 * tol  # out of the strict gate, in the wider one
+    # at the target's height: it counts as there (the grasp may start) and holds its height
+    a, at = _approach_at(off, TARGET[2])
+    assert bool(at) and abs(float(a[2])) < 1e-6 and float(a[0]) < 0  # corrects x towards it
+    # halfway down: it goes on down, correcting xy on the way
+    a, at = _approach_at(off, TARGET[2] + 0.03)
+    assert not bool(at) and float(a[2]) < 0 and float(a[0]) < 0
+    # from the hover height the strict gate decides: not aligned, so it moves over first
+    a, at = _approach_at(off, SAFE)
+    assert not bool(at) and abs(float(a[2])) < 1e-6
+    # beyond the wider band, low: it rises to realign (the old behaviour, kept)
+    a, at = _approach_at(expert.NEAR_FACTOR * tol + 0.002, TARGET[2] + 0.03)
+    assert not bool(at) and float(a[2]) > 0
+
+
+def test_closing_goes_on_near_the_grasp_point_and_stops_after_a_miss():
+    tol = expert.XY_TOL_FINE
+    near = TARGET + jnp.array([2.5 * tol, 0.0, 0.0])  # out of the start gate, in the closing one
+    far = TARGET + jnp.array([expert.CLOSING_FACTOR * tol + 0.002, 0.0, 0.0])
+    assert bool(expert._closing(near, TARGET, tol, 0.5, 0.85))
+    assert not bool(expert._closing(near, TARGET, tol, 0.9, 0.85))  # not begun: still open
+    assert not bool(expert._closing(near, TARGET, tol, 0.01, 0.85))  # closed on nothing: a miss
+    assert not bool(expert._closing(far, TARGET, tol, 0.5, 0.85))  # pushed away: start again

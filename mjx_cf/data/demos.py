@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_cf.env.env import Env
+from mjx_cf.expert import expert as expert_lib
 from mjx_cf.expert.expert import expert_action
 from mjx_cf.policies.tokenizer import tokenize_batch
 from mjx_cf.scenes import compile as sc_compile
@@ -379,10 +380,11 @@ def _group_tag(g: Group, cfg: DataConfig, stream: int) -> str:
     """A content hash of what a group's demos depend on (names the group's cache file).
 
     That is the group itself (bucket, tasks, layouts, demos per task, episode length), the corpus
-    stream and the expert-episode settings; not the other knobs, so changing e.g. `lin_demos`
-    regenerates only the finetuning groups and keeps the pretraining ones.
+    stream, the expert-episode settings and the expert's revision; not the other knobs, so
+    changing e.g. `lin_demos` regenerates only the finetuning groups and keeps the pretraining ones.
     """
     episode = (cfg.seed, cfg.action_noise, cfg.tail_steps, cfg.horizon, cfg.batch)
+    episode += (expert_lib.REVISION,)
     text = repr((g.key, g.tasks, g.layouts, g.demos, g.steps, stream, episode))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -576,6 +578,7 @@ def _save(out, arrays, tasks, kept, summary: dict, created_by: str, horizon: int
         **summary,
         "num_samples": int(len(arrays["episode"])),
         "device": f"{device.platform}:{device.device_kind}",
+        "expert_revision": expert_lib.REVISION,
     }
     manifest = {
         "format_version": FORMAT_VERSION,

@@ -41,10 +41,16 @@ def _expand(tree):
 
 
 def make_rollout(
-    env: Env, guided_apply: GuidedApply, cfg: RolloutConfig, axis_name: str | None = None
+    env: Env,
+    guided_apply: GuidedApply,
+    cfg: RolloutConfig,
+    axis_name: str | None = None,
+    record: Callable[[State, jax.Array], object] | None = None,
 ):
     """Returns `rollout(params, task, tokens, rng, omega, horizon) -> (Metrics, i32 steps)` for
-    one trial (`steps`: the control steps simulated, wait steps included).
+    one trial (`steps`: the control steps simulated, wait steps included); with `record`, a third
+    output stacks `record(state, action)` over every control step (the state the action is applied
+    to: what `tools/trace_trial.py` prints).
 
     One loop over the `wait_steps + max_steps` control steps holds the only copy of `env.step`
     in the program; the policy is queried under a `lax.cond` whose predicate depends on the step
@@ -66,7 +72,10 @@ def make_rollout(
         for the whole batch of trials.
       cfg: protocol settings.
       axis_name: the trials' `vmap` axis name, for the early-exit loop; None: the full scan.
+      record: a pytree of per-step values from (state, action), full scan only.
     """
+    if record is not None and axis_name is not None:
+        raise ValueError("record needs the full scan (axis_name=None): the early exit has no trace")
     total = cfg.wait_steps + cfg.max_steps
     noop = jnp.asarray(NOOP, jnp.float32)
 
@@ -105,12 +114,13 @@ def make_rollout(
             )
             a = jnp.where(i >= 0, chunk[jnp.maximum(i, 0) % cfg.replan], noop)
             s = s.replace(done=s.done | (i >= horizon))  # past its own horizon: metrics frozen
-            return (env.step(s, a), chunk), None
+            return (env.step(s, a), chunk), (record(s, a) if record else None)
 
         init = (state, jnp.zeros(shape, jnp.float32))
         if axis_name is None:
-            (state, _), _ = jax.lax.scan(body, init, jnp.arange(total))
-            return state.metrics, jnp.int32(total)
+            (state, _), trace = jax.lax.scan(body, init, jnp.arange(total))
+            out = state.metrics, jnp.int32(total)
+            return (*out, trace) if record else out
 
         def running(carry):
             s, _, t = carry

@@ -69,6 +69,14 @@ DONE_OPEN, DONE_CLOSE, DONE_ON, DONE_OFF = 0.95, 0.03, 0.8, 0.2
 GATE_OPEN = 0.7  # a gated region is reachable above this normalized opening (LIBERO: open at 0.875)
 KNOB_GRIP = 0.25  # gripper command while lowering onto a knob: a 3 cm opening
 KNOB_YAW_STEP = 0.3  # rad per step while turning
+KNOB_YAW_TOL, KNOB_Z_TOL = 0.06, 0.006
+# DART-noise-proof gates (the demos' translation noise moves the mount ~5 mm a step, more than
+# XY_TOL_FINE): below the hover height the approach keeps going within NEAR_FACTOR x its
+# tolerances, and fingers that have begun closing go on closing within CLOSING_FACTOR x them
+NEAR_FACTOR, CLOSING_FACTOR = 2.0, 3.0
+MISSED_OPENING = 0.05  # fingers closed this far on nothing: the grasp missed, open again
+# bumped when the expert's behaviour changes: part of the demo cache's key (data.demos)
+REVISION = 2
 PULL_STEP = 0.02  # metres per step while pulling / pushing an articulation
 CARRY_SPEED = 0.5  # of the full 5 cm per step: a wall grasp holds a bowl against this acceleration
 OPEN_CMD, CLOSE_CMD = -1.0, 1.0
@@ -223,10 +231,26 @@ def _approach(ee, yaw, target, target_yaw, safe_z, tol, grip, period=jnp.pi):
     aligned = (xy_err < tol) & (jnp.abs(dyaw) < YAW_TOL)
     above = jnp.concatenate([target[:2], jnp.maximum(safe_z, target[2])[None]])
     low = ee[2] < above[2] - 0.02
+    # once below the hover height, it keeps going for the target within NEAR_FACTOR x the
+    # tolerances (correcting xy / yaw as it goes) rather than rising to realign: with DART noise
+    # (~5 mm a step) the strict gate alone flickers a demo between descending and rising at every
+    # fine grasp, and a policy trained on it learns the flicker (docs/USAGE.md, the in-domain gap)
+    near = low & (xy_err < NEAR_FACTOR * tol) & (jnp.abs(dyaw) < NEAR_FACTOR * YAW_TOL)
+    go_on = aligned | near
     rise = jnp.concatenate([ee[:2], above[2:3]])
-    goal = jnp.where(aligned[None], target, jnp.where((low & (xy_err > 0.02))[None], rise, above))
-    at = aligned & (jnp.abs(ee[2] - target[2]) < Z_TOL)
+    goal = jnp.where(go_on[None], target, jnp.where((low & (xy_err > 0.02))[None], rise, above))
+    at = go_on & (jnp.abs(ee[2] - target[2]) < Z_TOL)
     return _act(ee, goal, dyaw, grip), at
+
+
+def _closing(ee, target, tol, opening, opened):
+    """Whether fingers that have begun closing at the grasp point should go on closing: they are
+    between fully closed (a miss) and `opened`, and the grip point is still within the wider
+    CLOSING_FACTOR x tolerances of the target (noise may push it out of the gate that started it)."""
+    near = (jnp.linalg.norm(ee[:2] - target[:2]) < CLOSING_FACTOR * tol) & (
+        jnp.abs(ee[2] - target[2]) < CLOSING_FACTOR * Z_TOL
+    )
+    return near & (opening < opened) & (opening > MISSED_OPENING)
 
 
 # ----------------------------------------------------------------------------------- objects
@@ -609,7 +633,8 @@ def _pick(env: Env, state: State, st: _Static, s, dst):
     # fingers closed on nothing away from the grasp pose: open them where we are
     a_open = _act(ee, ee + jnp.array([0.0, 0.0, 0.02]), 0.0, OPEN_CMD)
     a_close = _act(ee, g, _in_range(yaw, _wrap_turn(g_yaw - yaw), period), CLOSE_CMD)
-    return jnp.where(at_grasp, a_close, jnp.where(opening < 0.85, a_open, a_go))
+    closing = _closing(ee, g, tol, opening, 0.85)
+    return jnp.where(at_grasp | closing, a_close, jnp.where(opening < 0.85, a_open, a_go))
 
 
 def _carry(env: Env, state: State, st: _Static, k, row):
@@ -880,18 +905,25 @@ def _articulate(env: Env, state: State, st: _Static, a, want_open, turn_on):
     finger = state.touch_now[:, sc.num_slots + a]
     grasped = finger[0] & finger[1]
     dyaw = knob_yaw - yaw
-    aligned = (jnp.linalg.norm(ee[:2] - h[:2]) < XY_TOL_FINE) & (jnp.abs(dyaw) < 0.06)
+    xy_err = jnp.linalg.norm(ee[:2] - h[:2])
+    aligned = (xy_err < XY_TOL_FINE) & (jnp.abs(dyaw) < KNOB_YAW_TOL)
     above = jnp.concatenate([h[:2], jnp.maximum(safe, h[2])[None]])
     low = ee[2] < above[2] - 0.02
-    far = jnp.linalg.norm(ee[:2] - h[:2]) > 0.02
+    far = xy_err > 0.02
+    # as in _approach: once low, go on for the bar within the wider gate rather than rise again
+    near = low & (xy_err < NEAR_FACTOR * XY_TOL_FINE) & (jnp.abs(dyaw) < NEAR_FACTOR * KNOB_YAW_TOL)
     goal = jnp.where(
-        aligned[None], h, jnp.where((low & far)[None], jnp.concatenate([ee[:2], above[2:3]]), above)
+        (aligned | near)[None],
+        h,
+        jnp.where((low & far)[None], jnp.concatenate([ee[:2], above[2:3]]), above),
     )
-    at = aligned & (jnp.abs(ee[2] - h[2]) < 0.006)
+    at = (aligned | near) & (jnp.abs(ee[2] - h[2]) < KNOB_Z_TOL)
+    opening = (qg[4] + qg[5]) / (2 * gripper.FINGER_OPEN)
+    closing = _closing(ee, h, XY_TOL_FINE, opening, 0.5 * (1.0 - KNOB_GRIP) - 0.05)
     a_reach = _act(ee, goal, dyaw, KNOB_GRIP)
-    a_grab = _act(ee, h, 0.0, CLOSE_CMD)
+    a_grab = _act(ee, h, dyaw, CLOSE_CMD)
     a_turn = _act(ee, h, jnp.where(turn_on, KNOB_YAW_STEP, -KNOB_YAW_STEP), CLOSE_CMD)
-    a_knob = jnp.where(grasped, a_turn, jnp.where(at, a_grab, a_reach))
+    a_knob = jnp.where(grasped, a_turn, jnp.where(at | closing, a_grab, a_reach))
 
     # doors are not opened (no task asks for it; LIBERO's door handle leaves no room to hook)
     a_open = jnp.where(kind == KIND_SLIDE, a_slide_open, a_close)
