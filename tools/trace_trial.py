@@ -51,7 +51,7 @@ def trace(suite: str, task: int, policy: str | None, head: str, trial: int, seed
         qg = s.data.qpos[qpos]
         return {
             "grip_point": qg[:3],
-            "opening": (qg[4] + qg[5]) / (2 * gripper.FINGER_OPEN),
+            "opening": gripper.opening(qg),
             "action": a,
             "expert": expert_action(env, s, 0),
             "first_touched": s.metrics.first_touched,

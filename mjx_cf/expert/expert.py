@@ -625,7 +625,7 @@ def _pick(env: Env, state: State, st: _Static, s, dst):
     g_yaw = jnp.where(
         dst["oriented"], yaw + _in_range(yaw, _wrap_turn(dst["grasp_yaw"] - yaw), 2 * jnp.pi), g_yaw
     )
-    opening = (qg[4] + qg[5]) / (2 * gripper.FINGER_OPEN)
+    opening = gripper.opening(qg)
     tol = jnp.where(fine, XY_TOL_FINE, XY_TOL)
     safe = jnp.maximum(jnp.maximum(g[2] + HOVER, top_s + 0.03), _clear_z(env, state))
     period = jnp.where(dst["oriented"], 2 * jnp.pi, jnp.pi)
@@ -840,7 +840,7 @@ def _tip(env: Env, state: State, st: _Static, k, row, dst):
     safe = jnp.maximum(top[2] + 0.03, _clear_z(env, state))
     a_go, _ = _approach(ee, yaw, pre, push_yaw, safe, XY_TOL, CLOSE_CMD)
     # fingers still open around the subject (just let go): keep them open until clear of it
-    opening = (qg[4] + qg[5]) / (2 * gripper.FINGER_OPEN)
+    opening = gripper.opening(qg)
     around = (jnp.linalg.norm(ee[:2] - p[:2]) < a + 0.03) & (
         ee[2] - gripper.FINGER_TIP_BELOW_GRIP < top[2] + 0.005
     )
@@ -918,7 +918,7 @@ def _articulate(env: Env, state: State, st: _Static, a, want_open, turn_on):
         jnp.where((low & far)[None], jnp.concatenate([ee[:2], above[2:3]]), above),
     )
     at = (aligned | near) & (jnp.abs(ee[2] - h[2]) < KNOB_Z_TOL)
-    opening = (qg[4] + qg[5]) / (2 * gripper.FINGER_OPEN)
+    opening = gripper.opening(qg)
     closing = _closing(ee, h, XY_TOL_FINE, opening, 0.5 * (1.0 - KNOB_GRIP) - 0.05)
     a_reach = _act(ee, goal, dyaw, KNOB_GRIP)
     a_grab = _act(ee, h, dyaw, CLOSE_CMD)
@@ -965,7 +965,7 @@ def expert_action(env: Env, state: State, row=0) -> jax.Array:
     else:
         strict = jnp.ones(P, bool)
     # an on/in predicate is done once its subject has been let go (not while still carried)
-    closed = (qg[4] + qg[5]) / (2 * gripper.FINGER_OPEN) < 0.6
+    closed = gripper.opening(qg) < 0.6
     t0, t1 = state.touch_now[0, jnp.clip(subj, 0)], state.touch_now[1, jnp.clip(subj, 0)]
     held = (t0 & t1) | ((t0 | t1) & closed)
     strict = strict & ~(((ops == OP_ON) | (ops == OP_IN)) & held)

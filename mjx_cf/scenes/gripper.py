@@ -94,10 +94,14 @@ def action_to_ctrl(qpos_gripper: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarra
     return jnp.concatenate([mount, jnp.stack([finger, finger])])
 
 
+def opening(qpos_gripper: jnp.ndarray) -> jnp.ndarray:
+    """The fingers' opening in [0, 1] (0 closed, 1 fully open) from the gripper's 6 qpos."""
+    return (qpos_gripper[4] + qpos_gripper[5]) / (2 * FINGER_OPEN)
+
+
 def proprio(qpos_gripper: jnp.ndarray) -> jnp.ndarray:
     """Proprioception f32[7]: grip position (3), axis-angle of the downward hand (3), opening in [0, 1]."""
     yaw = qpos_gripper[3]
     # R = Rz(yaw) @ Rx(pi): quaternion (0, cos(yaw/2), sin(yaw/2), 0) -> angle pi about that axis.
     axis_angle = jnp.pi * jnp.stack([jnp.cos(yaw / 2), jnp.sin(yaw / 2), jnp.zeros_like(yaw)])
-    opening = (qpos_gripper[4] + qpos_gripper[5]) / (2 * FINGER_OPEN)
-    return jnp.concatenate([qpos_gripper[:3], axis_angle, opening[None]])
+    return jnp.concatenate([qpos_gripper[:3], axis_angle, opening(qpos_gripper)[None]])
