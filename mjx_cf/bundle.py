@@ -9,7 +9,10 @@ The recipe (the paper's, at toy scale), each stage a library call:
    ``vla`` (finetuned VLA, language on but for a ``finetune_language_dropout`` share),
    ``va`` (R5: same finetune, language dropped),
    ``vla_dropout`` (R2: finetune with random language dropout), and from ``vla``
-   ``va_lora`` (R4: LoRA adapters on the VLA with language dropped);
+   ``va_lora`` (R4: LoRA adapters on the VLA with language dropped); with ``recovery_demos`` > 0,
+   one DAgger round first: ``vla`` drives the start of recovery episodes the expert finishes
+   (``data/recovery_<head>``), and ``vla_r1`` (exported as the VLA), ``va`` and ``vla_dropout``
+   train on the demos plus those, ``va_lora`` from ``vla_r1``;
 3. export each (EMA weights + config only; R4 as its adapters over the VLA's export) to
    ``<work>/export/<name>_<head>`` and, with ``--export``, into the package
    (``mjx_cf/checkpoints``, weights stored in ``--export-dtype``, R4 as ``--lora-storage``).
@@ -86,6 +89,12 @@ class BundleConfig:
     num_layers: int = 0
     max_tokens: int = 0
     heads: tuple[str, ...] = ("l1", "flow")
+    # one round of DAgger (0 = none, the paper's recipe): per head, the finetuned VLA drives the
+    # first `recovery_takeover` share of `recovery_demos` episodes per in-domain task, the expert
+    # finishes them (`demos.build_recovery`), and every finetuning stage (VLA, VA, R2; R4 from that
+    # VLA) then trains on the demos plus the expert's part of those episodes, from `pre` again
+    recovery_demos: int = 0
+    recovery_takeover: tuple[float, float] = (0.1, 0.6)
     data: demos.DataConfig = demos.DataConfig()
 
     def __post_init__(self):
@@ -99,6 +108,17 @@ class BundleConfig:
                     f"got {v!r}"
                 )
         self.model_config()  # a width the heads do not divide fails here, before any demos
+        if not isinstance(self.recovery_demos, int) or self.recovery_demos < 0:
+            raise ConfigError(
+                "recovery_demos is the episodes per in-domain task of a DAgger round and must be "
+                f"an integer >= 0 (0 = no round), got {self.recovery_demos!r}"
+            )
+        t = self.recovery_takeover
+        if len(t) != 2 or not 0 <= t[0] <= t[1] < 1:
+            raise ConfigError(
+                f"recovery_takeover {self.recovery_takeover}: need 0 <= lo <= hi < 1 (the share "
+                "of each episode the VLA drives before the expert), e.g. 0.1,0.6"
+            )
         if not 0.0 <= self.pretrain_language_dropout < 1.0:
             raise ConfigError(
                 "pretrain_language_dropout is the share of null instructions in pretraining and "
@@ -131,13 +151,20 @@ class BundleConfig:
 _HELD_OUT_PRETRAIN = ("libero_object/0", "libero_goal/0", "libero_10/0")
 
 PRESETS = {
-    # the GPU recipe: the paper's 50 demos per in-domain task, the default model reading 40 token
-    # ids (20 words), the bundled recipe's null shares (15% of the VLA's finetuning instructions,
-    # 30% of R2's; see below)
+    # the GPU recipe: the paper's 50 demos per in-domain task, a d_model 128 x 4-layer model
+    # reading 40 token ids (20 words), 16,000 finetuning steps, the bundled recipe's null shares
+    # (15% of the VLA's finetuning instructions, 30% of R2's; see below). On expert revision 2's
+    # demos its L1 VLA reaches 91.7% in-domain success on validation seed 101 and 92.8% on seed 7
+    # (docs/results/gpu_recipe_rev2_h100_2026-12-22; the size and steps were picked among
+    # 64 x 2 / 128 x 4 and 4,000 / 16,000 steps on the previous expert's demos, read on seed 7):
+    # ~6 min on one H100 for the L1 head, demos included
     "default": BundleConfig(
         data=demos.DataConfig(pretrain_layouts=_HELD_OUT_PRETRAIN),
+        finetune_steps=16000,
         finetune_language_dropout=0.15,
         r2_language_dropout=0.3,
+        d_model=128,
+        num_layers=4,
         max_tokens=40,  # every registered instruction whole (24 ids cut two second targets)
     ),
     # CPU-sized, LIBERO-Spatial scenes only (CF-Spatial, CF-Focused): ~16 min on 2 cores
@@ -295,6 +322,8 @@ _LATER_FIELDS = {
     "d_model": 0,
     "num_layers": 0,
     "max_tokens": 0,
+    "recovery_demos": 0,
+    "recovery_takeover": (0.1, 0.6),
 }
 
 
@@ -306,7 +335,7 @@ def recipe(cfg: BundleConfig) -> dict:
         node = d
         for p in parents:
             node = node[p]
-        if node[leaf] == default:
+        if node[leaf] == default:  # tuples compare equal as tuples (asdict keeps them)
             del node[leaf]
     return d
 
@@ -422,13 +451,15 @@ def run(
     for head in cfg.heads:
         pre = _train_pre(work, f"pre_{head}", data_dirs["pretrain"], cfg, head)
         vla = _train_vla(work, f"vla_{head}", data_dirs["finetune"], cfg, pre, head)
-        va = _train(
-            work, f"va_{head}", data_dirs["finetune"], cfg, "va", cfg.finetune_steps, pre, head
-        )
+        finetune = data_dirs["finetune"]
+        if cfg.recovery_demos:  # one DAgger round: the finetuning stages again, on the aggregate
+            finetune = _recovery_corpus(work, cfg, vla, finetune, head)
+            vla = _train_vla(work, f"vla_r1_{head}", finetune, cfg, pre, head)
+        va = _train(work, f"va_{head}", finetune, cfg, "va", cfg.finetune_steps, pre, head)
         r2 = _train(
             work,
             f"vla_dropout_{head}",
-            data_dirs["finetune"],
+            finetune,
             cfg,
             "vla_dropout",
             cfg.finetune_steps,
@@ -439,7 +470,7 @@ def run(
         r4 = _train(
             work,
             f"va_lora_{head}",
-            data_dirs["finetune"],
+            finetune,
             cfg,
             "va_lora",
             cfg.lora_steps,
@@ -464,6 +495,31 @@ def run(
     if export:
         install(cfg, exported, dtype=export_dtype, lora_storage=lora_storage)
     return exported
+
+
+def _recovery_corpus(work: Path, cfg: BundleConfig, vla: Path, base: Path, head: str) -> Path:
+    """The DAgger round's corpus of one head: `base` plus recovery demos from `vla`'s states."""
+    out = work / "data" / f"recovery_{head}"
+    if not (out / "manifest.json").exists():
+        t0 = time.time()
+        data = dataclasses.replace(cfg.data, lin_demos=cfg.recovery_demos)
+        _, summary = demos.build_recovery(
+            data,
+            vla,
+            out,
+            tuple(cfg.recovery_takeover),
+            base,
+            overwrite=True,
+            log=lambda m: print(m, flush=True),
+            cache_dir=work / "data" / f"recovery_{head}.parts",
+        )
+        print(
+            f"[bundle] recovery_{head}: {summary['recovery_samples']} samples from "
+            f"{summary['episodes_kept']}/{summary['episodes_run']} episodes added to the "
+            f"finetuning corpus, {time.time() - t0:.0f} s",
+            flush=True,
+        )
+    return out
 
 
 def _is_adapter_export(path: Path) -> bool:

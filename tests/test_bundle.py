@@ -135,6 +135,62 @@ def test_every_stage_gets_its_null_share(tmp_path, monkeypatch):
     }
 
 
+def test_a_dagger_round_retrains_every_finetuning_stage_on_the_recovery_corpus(
+    tmp_path, monkeypatch
+):
+    assert "recovery_demos" not in bundle.config_record(TINY)  # older work dirs match
+    assert "recovery_takeover" not in bundle.config_record(TINY)
+    cfg = dataclasses.replace(TINY, heads=("l1",), recovery_demos=3, recovery_takeover=(0.2, 0.5))
+    assert bundle.config_record(cfg)["recovery_takeover"] == [0.2, 0.5]
+    for bad in ({"recovery_demos": -1}, {"recovery_takeover": (0.6, 0.2)}):
+        with pytest.raises(ConfigError, match="recovery_"):
+            dataclasses.replace(TINY, **bad)
+
+    def corpus(data, which, out, **k):
+        out.mkdir(parents=True)
+        return None, {"num_samples": 1, "episodes_kept": 1, "episodes_run": 1}
+
+    recovered = []
+
+    def recovery(data, policy, out, takeover, base, **k):
+        recovered.append((data.lin_demos, Path(policy).name, out.name, takeover, base.name))
+        out.mkdir(parents=True)
+        (out / "manifest.json").write_text("{}")
+        return out, {"recovery_samples": 7, "episodes_kept": 2, "episodes_run": 3}
+
+    seen = {}
+    monkeypatch.setattr(bundle.demos, "build_corpus", corpus)
+    monkeypatch.setattr(bundle.demos, "build_recovery", recovery)
+    monkeypatch.setattr(bundle.training, "make_run_config", lambda *a: None)
+
+    def train(rc, data, out, init=None, **k):
+        seen[out.name] = (Path(data).name, init and Path(init).name)
+        out.mkdir(parents=True)
+
+    monkeypatch.setattr(bundle.training, "train", train)
+    exported = {}
+    monkeypatch.setattr(
+        bundle.ckpt,
+        "export_policy",
+        lambda src, dst, **k: (exported.__setitem__(dst.name, src.name), dst.mkdir(parents=True)),
+    )
+    bundle.run(cfg, tmp_path)
+    # the round-0 VLA drives the recovery episodes (recovery_demos per task, appended to the demos)
+    assert recovered == [(3, "vla_l1", "recovery_l1", (0.2, 0.5), "finetune")]
+    assert seen == {
+        "pre_l1": ("pretrain", None),
+        "vla_l1": ("finetune", "pre_l1"),
+        "vla_r1_l1": ("recovery_l1", "pre_l1"),
+        "va_l1": ("recovery_l1", "pre_l1"),
+        "vla_dropout_l1": ("recovery_l1", "pre_l1"),
+        "va_lora_l1": ("recovery_l1", "vla_r1_l1"),
+    }
+    assert exported["vla_l1"] == "vla_r1_l1"  # what ships is the round-1 VLA
+    monkeypatch.setattr(bundle, "_is_adapter_export", lambda path: True)
+    bundle.run(cfg, tmp_path)  # finished: nothing is generated or trained again
+    assert len(recovered) == 1 and len(seen) == 6
+
+
 def test_r4_exports_are_adapters_and_old_merged_ones_are_exported_again(tmp_path, monkeypatch):
     cfg = dataclasses.replace(TINY, heads=("l1",))
 

@@ -188,6 +188,10 @@ def test_tasks_whose_expert_rarely_finishes_in_time_are_named():
     noisy = dataclasses.replace(cfg, action_noise=0.2)  # a noisier expert: name that knob too
     (line,) = demos.starved_tasks(group, np.array([10, 2, 0]), noisy)
     assert "or lower data.action_noise (now 0.2, default 0.1)" in line
+    # recovery demos: episodes the policy finished before the takeover are not the expert's misses
+    (line,) = demos.starved_tasks(group, np.array([2, 2, 0]), cfg, np.array([8, 3, 0]))
+    assert repr(tasks[1].instruction) in line and "2/7 expert episodes" in line
+    assert "3 more the policy finished before the expert took over" in line
 
 
 def test_takeover_ranges_parse_and_bad_ones_name_the_fix():
@@ -267,6 +271,18 @@ def test_recovery_corpus_appends_to_its_base_and_records_the_policy(tmp_path, mo
     assert dc["corpus"] == "recovery" and dc["takeover"] == [0.1, 0.5]
     assert dc["policy_checksum"] == ckpt.checksum(params) and dc["recovery_samples"] == 30
     assert dc["base"]["data_config"] == base_manifest["data_config"]
+    # with a cache dir a rerun (a killed call resumed) reuses the finished groups; another
+    # takeover range is another corpus and runs again
+    parts = tmp_path / "parts"
+    demos.build_recovery(cfg, policy, tmp_path / "c1", (0.1, 0.5), cache_dir=parts)
+    calls = len(seen)
+    again, _ = demos.build_recovery(cfg, policy, tmp_path / "c2", (0.1, 0.5), cache_dir=parts)
+    assert len(seen) == calls and len(list(parts.iterdir())) == len(groups)
+    np.testing.assert_array_equal(
+        ds.load_dataset(again).arrays["proprio"], ds.load_dataset(tmp_path / "c1").arrays["proprio"]
+    )
+    demos.build_recovery(cfg, policy, tmp_path / "c3", (0.2, 0.5), cache_dir=parts)
+    assert len(seen) == calls + len(groups)
 
 
 def test_demo_flicker_counts_abandoned_grasps_and_low_reversals():

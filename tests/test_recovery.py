@@ -51,6 +51,7 @@ def test_the_expert_part_starts_where_the_policy_left_the_scene(case):
     k = 12
     got = run(takeover(k, k))
     assert got["kept_per_task"][0] == 2  # the expert finishes what the VLA began
+    assert got["policy_done_per_task"][0] == 0 == plain["policy_done_per_task"][0]
     for e in np.unique(got["episode"]):
         mine = got["episode"] == e
         theirs = plain["episode"] == e

@@ -225,7 +225,9 @@ def generate(
         the states the policy reaches; only the expert's part is recorded).
 
     Returns:
-      dict of arrays in the `policies.dataset` format plus `success` per episode counts.
+      dict of arrays in the `policies.dataset` format plus per-task counts: `kept_per_task`
+      (episodes kept) and `policy_done_per_task` (takeover episodes the policy itself finished
+      before the expert took over: dropped, they show the expert nothing to recover from).
     """
     layouts = layouts or [None] * len(tasks)
     params = [
@@ -258,6 +260,7 @@ def generate(
         )
     }
     kept = np.zeros(len(tasks), np.int64)
+    policy_done = np.zeros(len(tasks), np.int64)  # takeover: the policy finished before handover
     total = len(task_idx)
     ep_counter = 0
     for start in range(0, total, cfg.batch):
@@ -280,7 +283,10 @@ def generate(
             )
         for j in range(len(sel)):
             k0 = int(start_step[j])
-            if not metrics.faithful_success[j] or int(metrics.faithful_success_step[j]) < k0:
+            if not metrics.faithful_success[j]:
+                continue
+            if int(metrics.faithful_success_step[j]) < k0:
+                policy_done[ti[j]] += 1
                 continue
             t_end = min(int(metrics.faithful_success_step[j]) + cfg.tail_steps, steps)
             a = act[j, :t_end]
@@ -303,6 +309,7 @@ def generate(
             progress(min(start + cfg.batch, total), total)
     arrays = {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}
     arrays["kept_per_task"] = kept
+    arrays["policy_done_per_task"] = policy_done
     return arrays
 
 
@@ -400,9 +407,15 @@ def corpus_tag(cfg: DataConfig, which: str) -> str:
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
 
 
-def starved_tasks(group: Group, kept: np.ndarray, cfg: DataConfig) -> list[str]:
+def starved_tasks(
+    group: Group, kept: np.ndarray, cfg: DataConfig, policy_done: np.ndarray | None = None
+) -> list[str]:
     """Warnings for the group's tasks of >= 4 demos whose expert succeeded in < half of them
-    within the episode length (their demos are dropped: the policy sees that task rarely)."""
+    within the episode length (their demos are dropped: the policy sees that task rarely).
+
+    With `policy_done` (recovery demos: episodes the policy finished before the expert took over,
+    dropped as nothing to recover from), those are left out of the count and named apart."""
+    done = np.zeros(len(group.tasks), np.int64) if policy_done is None else policy_done
     knob = (
         "data.long_episode_steps" if group.steps == cfg.long_episode_steps else "data.episode_steps"
     )
@@ -410,10 +423,12 @@ def starved_tasks(group: Group, kept: np.ndarray, cfg: DataConfig) -> list[str]:
     if cfg.action_noise > default_noise:  # the noisier expert fails more often, whatever the length
         knob += f" or lower data.action_noise (now {cfg.action_noise:g}, default {default_noise:g})"
     return [
-        f"  ! {t.suite} {t.instruction!r}: {int(k)}/{n} expert episodes succeeded within "
-        f"{group.steps} steps (the rest are dropped); raise {knob} to keep more"
-        for t, n, k in zip(group.tasks, group.demos, kept, strict=True)
-        if n >= 4 and 2 * k < n
+        f"  ! {t.suite} {t.instruction!r}: {int(k)}/{n - int(p)} expert episodes succeeded within "
+        f"{group.steps} steps (the rest are dropped"
+        + (f"; {int(p)} more the policy finished before the expert took over" if p else "")
+        + f"); raise {knob} to keep more"
+        for t, n, k, p in zip(group.tasks, group.demos, kept, done, strict=True)
+        if n - p >= 4 and 2 * k < n - p
     ]
 
 
@@ -425,13 +440,15 @@ def _generate_groups(
     cache_dir=None,
     log=None,
     takeover_of=None,
+    takeover_tag: str = "",
 ):
     """Expert demos of every group, concatenated (episode and task ids made global).
 
     With `cache_dir`, each group's arrays are saved there when done (atomically) and reused by a
     later call with the same config, so a killed run loses at most the group in flight.
-    `takeover_of(group) -> Takeover` makes them recovery demos (uncached; one device call per
-    group of at most `cfg.batch` episodes, not padded to it).
+    `takeover_of(group) -> Takeover` makes them recovery demos (one device call per group of at
+    most `cfg.batch` episodes, not padded to it), cached only with a `takeover_tag` naming the
+    policy's weights and the takeover range (the group's tag does not).
     """
     from tqdm.auto import tqdm
 
@@ -440,13 +457,18 @@ def _generate_groups(
     )
     parts, tasks, kept = [], [], []
     done = 0
+    if takeover_of is not None and not takeover_tag:
+        cache_dir = None  # the group's tag alone would reuse another policy's recovery demos
     for g in groups:
 
         def progress(d, _total, done=done):
             bar.n = done + d
             bar.refresh()
 
-        cached = Path(cache_dir) / f"group_{_group_tag(g, cfg, stream)}.npz" if cache_dir else None
+        tag = _group_tag(g, cfg, stream)
+        if takeover_tag:
+            tag = hashlib.sha256(f"{tag}:{takeover_tag}".encode()).hexdigest()[:16]
+        cached = Path(cache_dir) / f"group_{tag}.npz" if cache_dir else None
         t0 = time.time()
         hit = cached is not None and cached.exists()
         if hit:
@@ -473,13 +495,19 @@ def _generate_groups(
                 os.replace(tmp, cached)
         done += sum(g.demos)
         k = arr.pop("kept_per_task")
+        policy_done = arr.pop("policy_done_per_task", None)  # absent from older cached groups
         kept.append(k)
         if log is not None:
             log(
                 f"  {g.key.name} ({len(g.tasks)} tasks, {g.steps} steps): {int(k.sum())}/{sum(g.demos)} "
                 f"episodes kept{' (cached)' if cached is not None and hit else ''}, {time.time() - t0:.0f} s"
             )
-            for line in starved_tasks(g, k, cfg):
+            if takeover_of is not None and policy_done is not None and policy_done.any():
+                log(
+                    f"    {int(policy_done.sum())} more the policy finished before the expert took "
+                    "over (dropped: nothing to recover from)"
+                )
+            for line in starved_tasks(g, k, cfg, policy_done if takeover_of is not None else None):
                 log(line)
         parts.append(arr)
         tasks.extend(g.tasks)
@@ -622,6 +650,7 @@ def build_recovery(
     overwrite: bool = False,
     verbose: bool = False,
     log=None,
+    cache_dir=None,
 ):
     """Recovery demos of the finetuning corpus's tasks, from the states a trained policy reaches.
 
@@ -629,7 +658,9 @@ def build_recovery(
     `k ~ U[lo, hi] x episode length` steps, then the expert finishes from there (`Takeover`); the
     expert's part of the episodes it completes is kept. `lin_demos` sets the episodes per task,
     seeded apart from the demos (`RECOVERY_STREAM`). With `base` (a corpus directory), the output
-    is that corpus with the recovery demos appended (what one round of DAgger trains on).
+    is that corpus with the recovery demos appended (what one round of DAgger trains on). With
+    `cache_dir`, each group's episodes are kept there as they finish (keyed on the policy's
+    weights and the takeover range too), so a killed run resumes at the group it was in.
 
     Returns:
       (path, summary dict).
@@ -649,8 +680,9 @@ def build_recovery(
         return Takeover(graphdef, params, tokens, int(lo * g.steps), int(hi * g.steps))
 
     groups = corpus_tasks(dataclasses.replace(cfg, lout_demos=0), "finetune")
+    tag = f"{ckpt.checksum(params)}:{lo}:{hi}:{Takeover.replan}:{config}"
     arrays, tasks, kept = _generate_groups(
-        groups, cfg, RECOVERY_STREAM, verbose, None, log, takeover_of
+        groups, cfg, RECOVERY_STREAM, verbose, cache_dir, log, takeover_of, tag
     )
     if not arrays:
         raise ValueError(
