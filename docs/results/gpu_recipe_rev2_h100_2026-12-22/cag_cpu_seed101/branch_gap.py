@@ -1,5 +1,6 @@
 """How far apart are the VLA's chunks under the CF instruction, the layout's training instruction and
-the null instruction, at CF-Spatial's initial states? (CAG amplifies a_cond - a_uncond.)"""
+the null instruction, at a suite's initial states (default CF-Spatial; an in-domain suite's "CF"
+instruction is its own)? (CAG amplifies a_cond - a_uncond.)  python branch_gap.py POLICY [SUITE]"""
 
 import sys
 
@@ -16,7 +17,7 @@ from mjx_cf.scenes.registry import get_suite, in_domain_tasks
 
 policy = sys.argv[1]
 config, graphdef, params = ckpt.load_policy(policy)
-tasks = get_suite("libero_cf_spatial")
+tasks = get_suite(sys.argv[2] if len(sys.argv) > 2 else "libero_cf_spatial")
 scene = C.build_scene(C.bucket_key(tasks[0]))
 env = Env(scene)
 stacked = C.stack_params([C.task_params(scene, t, i, None) for i, t in enumerate(tasks)])
@@ -34,7 +35,7 @@ def gap(a, b):  # mean over the chunk of the translation difference, per task
     return np.linalg.norm(a - b, axis=-1).mean(-1)
 
 
-print(policy)
+print(policy, tasks[0].suite)
 print(
     "per task |a_cf - a_null|, |a_train - a_null|, |a_cf - a_train|, |a_null| (translation, chunk mean)"
 )
