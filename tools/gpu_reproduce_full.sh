@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The full reproduce preset (issue 6: all suites, 50 trials per task, 9-point omega grid, both
 # heads, R1-R5) on one GPU with MuJoCo Warp, in commands under the device's 10-minute limit.
-# Stage Warp first (tools/gpu_warp_bench.sh, two carried calls), then, in each later call:
+# Stage Warp first (tools/gpu_warp_bench.sh, one carried call per part), then, in each later call:
 #   bash tools/gpu_reproduce_full.sh OUT [MINUTES]          # carry [.repro/$PRESET.tar.gz] if it exists
 # It continues the run in /tmp/repro_full (kept while the machine stays warm), or on a fresh
 # machine the run carried back as .repro/$PRESET.tar.gz (git-ignored), for MINUTES (default 8.5)
@@ -22,7 +22,7 @@
 # MJX_CF_COMPILE_AHEAD=0 before the script, which turns that off.
 # Warp's kernel cache (> 40 MB once every bucket's kernels are in it) comes back as
 # OUT/kcache.part0, part1, ... (15 MB each: the device returns files of 16 MiB at most):
-#   cat kcache.part* > .warp/kcache.tar.xz, and carry it alone in a third staging call
+#   cat kcache.part* > .warp/kcache.tar.xz, and carry it alone in one more staging call
 #   (`bash tools/gpu_warp_bench.sh --stage` unpacks it) before the first reproduce call.
 set -u
 OUT=${1:?out}; MIN=${2:-8.5}; PRESET=${PRESET:-full}; IMPL=${IMPL:-warp}  # PRESET=tiny IMPL=jax: a CPU smoke run

@@ -4,17 +4,20 @@
 # warp-lang 1.18.0 (149 MB wheel) and the mujoco wheels (35 MB) do not fit one device call's 64 MiB
 # carry next to the tracked tree (~14 MB). They travel repacked as xz tarballs of the installed
 # packages (mujoco without its studio app, filament renderer and mjx test data: 7 MB; warp without
-# tests, examples and the CPU-only warp-clang.so: 79 MB, in 2 parts of 42 and 37 MB), over 2 consecutive calls
-# while the machine is warm; `--stage` unpacks mujoco into /tmp/site and copies each part to /tmp:
-#   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 SHA256
+# tests, examples and the CPU-only warp-clang.so: 79 MB, in parts of PART_MB, default 24: q0 .. q3),
+# over consecutive calls while the machine is warm; `--stage` unpacks mujoco into /tmp/site and
+# copies each carried part to /tmp (the part size leaves room for a tracked tree of up to ~35 MB:
+# 18.5 MB on 2026-12-22; each call's carry plus the tree must stay under 64 MiB):
+#   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 q2 q3 SHA256
 #   call 1, carry [.warp/mj.tar.xz, .warp/q0]:  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
-#   call 2, carry [.warp/q1, .warp/SHA256, .warp/kcache.tar.xz]:
+#   calls 2, 3, carry [.warp/q1], then [.warp/q2]:  bash tools/gpu_warp_bench.sh --stage && ...any GPU work...
+#   the last, carry [.warp/q3, .warp/SHA256, .warp/kcache.tar.xz]:
 #     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && [GRAPH_MODES="none warp_staged_ex"] [SUITE_TRIALS=50] bash tools/gpu_warp_bench.sh OUT 590 [BATCHES] [STEPS]
-#   or, for other Warp work in call 2 (or later calls on the same warm machine):
+#   or, for other Warp work in the last call (or later calls on the same warm machine):
 #     bash tools/gpu_warp_bench.sh --stage && bash tools/gpu_warp_bench.sh --unpack && export PYTHONPATH=/tmp/warpsite:/tmp/site:$PWD && ...
-# (a cold Warp kernel cache costs ~3 min of compile; call 2 leaves OUT/kcache.tar.xz when it is under
-# 40 MB, 12 MB on 2026-12-20: save it as .warp/kcache.tar.xz and carry it in call 2, whose --stage
-# unpacks it; call 1 has no room for it beside mujoco and part 1)
+# (a cold Warp kernel cache costs ~3 min of compile; the benchmark call leaves OUT/kcache.tar.xz
+# when it is under 40 MB, 12 MB on 2026-12-20: save it as .warp/kcache.tar.xz and carry it with
+# the last part, whose --stage unpacks it)
 set -u
 untar() { python3 -c "import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2], filter='data')" "$1" "$2"; }
 if [ "${1:-}" = "--pack" ]; then
@@ -27,9 +30,9 @@ if [ "${1:-}" = "--pack" ]; then
     --exclude='mujoco/_render_filament*' -cf - . | xz -9e -T0) > .warp/mj.tar.xz || exit 1
   (cd "$W/warp" && tar --exclude=warp/tests --exclude=warp/examples --exclude='__pycache__' \
     --exclude=warp/bin/warp-clang.so -cf - warp warp_lang-*.dist-info | xz -9e -T0) > "$W/w.tar.xz" || exit 1
-  # split at 42 MB so that each call, with the tracked tree (16.4 MB on 2026-12-21), stays under
-  # the 64 MiB carry limit: call 1 mj + q0 = 48.9 MB, call 2 q1 + SHA256 + kcache (12 MB) = 49.2 MB
-  head -c 42000000 "$W/w.tar.xz" > .warp/q0; tail -c +42000001 "$W/w.tar.xz" > .warp/q1
+  # parts of PART_MB (default 24) so that each call, with the tracked tree, stays under the 64 MiB
+  # carry limit: call 1 mj + q0 = 31 MB, the last q3 + SHA256 + kcache (12 MB) ~19 MB
+  rm -f .warp/q[0-9]; split -b "${PART_MB:-24}000000" -d -a 1 "$W/w.tar.xz" .warp/q || exit 1
   (cd "$W" && sha256sum w.tar.xz | cut -d' ' -f1) > .warp/SHA256; ls -l .warp; exit 0
 fi
 if [ "${1:-}" = "--stage" ]; then
@@ -39,9 +42,10 @@ if [ "${1:-}" = "--stage" ]; then
   if [ -f .warp/kcache.tar.xz ]; then mkdir -p "$HOME/.cache/warp" && untar .warp/kcache.tar.xz "$HOME/.cache/warp"; fi
   ls -l /tmp/w_* 2>/dev/null; exit 0
 fi
-unpack() {  # the two parts -> /tmp/warpsite (after --stage of both calls)
-  cat /tmp/w_q0 /tmp/w_q1 > /tmp/w.tar.xz || { echo "missing a part: stage .warp/q0 and .warp/q1 first"; return 2; }
-  [ "$(sha256sum /tmp/w.tar.xz | cut -d' ' -f1)" = "$(cat /tmp/w_SHA256)" ] || { echo "reassembled warp tarball: checksum differs"; return 2; }
+unpack() {  # the parts -> /tmp/warpsite (after --stage of every part's call)
+  [ -f /tmp/w_q0 ] || { echo "missing part q0: stage .warp/q0 (call 1) first"; return 2; }
+  cat /tmp/w_q[0-9] > /tmp/w.tar.xz
+  [ "$(sha256sum /tmp/w.tar.xz | cut -d' ' -f1)" = "$(cat /tmp/w_SHA256)" ] || { echo "reassembled warp tarball: checksum differs (a part missing? staged: $(ls /tmp/w_q* | tr '\n' ' '))"; return 2; }
   mkdir -p /tmp/warpsite && untar /tmp/w.tar.xz /tmp/warpsite
 }
 if [ "${1:-}" = "--unpack" ]; then  # then: export PYTHONPATH=/tmp/warpsite:/tmp/site:$PWD; any Warp work
