@@ -194,6 +194,14 @@ def test_tasks_whose_expert_rarely_finishes_in_time_are_named():
     assert "3 more the policy finished before the expert took over" in line
 
 
+def test_an_episode_the_policy_finished_before_the_takeover_is_counted_not_kept():
+    assert demos.episode_outcome(True, 30, 0) == "kept"  # a demo: recorded from step 0
+    assert demos.episode_outcome(True, 30, 30) == "kept"  # the goal first holds at the takeover
+    assert demos.episode_outcome(True, 29, 30) == "policy_done"
+    assert demos.episode_outcome(False, -1, 0) == "failed"
+    assert demos.episode_outcome(False, -1, 30) == "failed"
+
+
 def test_takeover_ranges_parse_and_bad_ones_name_the_fix():
     assert demos.parse_takeover("0.1:0.6") == (0.1, 0.6)
     assert demos.parse_takeover("0:0") == (0.0, 0.0)

@@ -134,6 +134,16 @@ def _noisy_expert(env: Env, s, key, noise: float):
     return clean, jnp.clip(clean + eps, -1.0, 1.0)
 
 
+def episode_outcome(success: bool, success_step: int, start: int) -> str:
+    """What becomes of an episode whose recorded part starts at control step `start` (0 for a
+    demo; the takeover step for a recovery episode): "kept" when the goal first holds at or after
+    it, "policy_done" when it held before it (the policy finished the task itself: nothing to
+    recover from), "failed" when it never held."""
+    if not success:
+        return "failed"
+    return "policy_done" if success_step < start else "kept"
+
+
 def _rollout_fn(env: Env, steps: int, noise: float, takeover: Takeover | None = None):
     if takeover is None:
 
@@ -283,10 +293,11 @@ def generate(
             )
         for j in range(len(sel)):
             k0 = int(start_step[j])
-            if not metrics.faithful_success[j]:
-                continue
-            if int(metrics.faithful_success_step[j]) < k0:
-                policy_done[ti[j]] += 1
+            outcome = episode_outcome(
+                bool(metrics.faithful_success[j]), int(metrics.faithful_success_step[j]), k0
+            )
+            policy_done[ti[j]] += outcome == "policy_done"
+            if outcome != "kept":
                 continue
             t_end = min(int(metrics.faithful_success_step[j]) + cfg.tail_steps, steps)
             a = act[j, :t_end]

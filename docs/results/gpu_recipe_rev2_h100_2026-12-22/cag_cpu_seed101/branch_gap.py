@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_cf.env.env import Env
+from mjx_cf.guidance.cag import null_tokens_like
 from mjx_cf.policies import checkpoint as ckpt
 from mjx_cf.policies import model as model_lib
 from mjx_cf.policies.tokenizer import tokenize_batch
@@ -24,7 +25,7 @@ stacked = C.stack_params([C.task_params(scene, t, i, None) for i, t in enumerate
 train_instr = [in_domain_tasks(t.layout)[0].instruction for t in tasks]
 cf = tokenize_batch([t.instruction for t in tasks], config.vocab_size, config.max_tokens)
 tr = tokenize_batch(train_instr, config.vocab_size, config.max_tokens)
-null = np.zeros_like(cf)
+null = np.asarray(null_tokens_like(jnp.asarray(cf)))
 keys = jax.random.split(jax.random.PRNGKey(101), len(tasks))
 obs = jax.jit(jax.vmap(lambda p, k: env.observe(env.reset(p, k))))(stacked, keys)
 f = jax.jit(lambda tok: model_lib.apply_chunk(graphdef, params, obs, tok, jax.random.PRNGKey(0)))
