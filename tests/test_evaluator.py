@@ -58,6 +58,8 @@ def setup():
     tasks = [dataclasses.replace(t0, max_steps=SHORT), t1]
     (batch,) = make_trials(tasks, trials=2, omegas=OMEGAS)
     cond, uncond = policies_for("l1", "va", None, None)
+    # the instructions at the bundled VLA's token length, as the sweep gives them
+    batch = dataclasses.replace(batch, tokens=batch.tokens_for(cond.config))
     unit = Unit("l1", "va", batch, cond, uncond, 0, 1)
     apply, params = guided_apply_for(unit, "final", "constant")
     return batch, CountingApply(apply), params
@@ -151,6 +153,39 @@ def test_early_exit_loop_gives_the_full_scans_metrics_in_fewer_steps(setup, sing
         )
 
 
+@pytest.fixture(scope="module")
+def reseeded(setup, single):
+    """The fixture's evaluator run again at its own seed (3) and at seed 4, given as inputs;
+    and whether that traced the policy again."""
+    batch, apply, params = setup
+    ev = single[0]
+    n = len(batch.task_index)
+    before = apply.traces
+    again = ev.run_chunk(params, np.arange(n), n, seed=3)
+    other = ev.run_chunk(params, np.arange(n), n, seed=4)
+    return again, other, apply.traces - before
+
+
+def test_the_base_seed_is_an_input_one_program_for_every_seed(setup, single, reseeded):
+    """Another base seed reuses the traced program and moves the trials' rng (the sweep's
+    ProgramCache keeps one evaluator per program across seeds); the unbatched rollout with
+    that seed's rng is the same trial (test_a_recorded_rollout_is_the_evaluators_trial)."""
+    batch, _, params = setup
+    ev, swept, _, _, _ = single
+    again, other, retraces = reseeded
+    assert retraces == 0, "a new seed value retraced the evaluator"
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(again, f), getattr(swept, f), err_msg=f)
+    assert any(
+        not np.array_equal(getattr(other, f), getattr(swept, f), equal_nan=True)
+        for f in ("first_touch_step", "grasp_pos")
+    ), "seeds 3 and 4 gave identical rollouts"
+    n = len(batch.task_index)
+    for bad in (-1, 2**32, 1.5, True):
+        with pytest.raises(ValueError, match=r"base seed must be an integer in \[0, 2\*\*32\)"):
+            ev.run_chunk(params, np.arange(n), n, seed=bad)
+
+
 def test_run_chunk_rejects_misshaped_omega(single):
     ev = single[0]
     with pytest.raises(ValueError, match="one per trial"):
@@ -236,7 +271,7 @@ def test_single_branch_units_share_one_apply_and_feed_the_vla_their_inputs(setup
         assert float(jnp.abs(got[variant] - got["none"]).max()) > 1e-3
 
 
-def test_a_recorded_rollout_is_the_evaluators_trial(setup, single):
+def test_a_recorded_rollout_is_the_evaluators_trial(setup, single, reseeded):
     """``make_rollout(record=...)``, unbatched, runs the trial the vmapped evaluator scored (the
     same reset, rng and policy inputs: metrics equal up to float rounding of the batched policy
     call), and records what was executed: no-ops while waiting, then the policy's actions."""
@@ -249,10 +284,18 @@ def test_a_recorded_rollout_is_the_evaluators_trial(setup, single):
     task = jax.tree.map(lambda x: x[ti], batch.params)
     rng = trial_rng(3, batch.tasks[ti].index, trial)
     args = (jnp.asarray(batch.tokens[ti]), rng, jnp.float32(batch.omega[j]), batch.horizons[ti])
-    metrics, steps, rec = jax.jit(rollout)(params, task, *args)
+    recorded = jax.jit(rollout)
+    metrics, steps, rec = recorded(params, task, *args)
     for f in (f for f in FIELDS if f != "grasp_pos"):
         np.testing.assert_array_equal(getattr(metrics, f), np.asarray(getattr(swept, f))[j], f)
     np.testing.assert_allclose(metrics.grasp_pos, np.asarray(swept.grasp_pos)[j], atol=1e-4)
+    # another base seed, given to the compiled evaluator as an input, is that seed's trial
+    other = reseeded[1]
+    rng4 = trial_rng(4, batch.tasks[ti].index, trial)
+    metrics4, _, _ = recorded(params, task, args[0], rng4, *args[2:])
+    for f in (f for f in FIELDS if f != "grasp_pos"):
+        np.testing.assert_array_equal(getattr(metrics4, f), np.asarray(getattr(other, f))[j], f)
+    np.testing.assert_allclose(metrics4.grasp_pos, np.asarray(other.grasp_pos)[j], atol=1e-4)
     total = CFG.wait_steps + CFG.max_steps
     assert int(steps) == total and rec["action"].shape == (total, 7)
     np.testing.assert_array_equal(rec["step"], np.arange(total))

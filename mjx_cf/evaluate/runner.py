@@ -71,8 +71,9 @@ def group_by_bucket(tasks: Sequence[TaskSpec]) -> list[tuple[sc_compile.BucketKe
     return out
 
 
-def trial_rng(seed: int, task_index, trial):
-    """The rng of one trial: a function of (seed, task index, trial number) only."""
+def trial_rng(seed, task_index, trial):
+    """The rng of one trial: a function of (seed, task index, trial number) only (each may be
+    traced; a uint32 seed gives the key of the same Python int)."""
     base = jax.random.PRNGKey(seed)
     return jax.random.fold_in(jax.random.fold_in(base, task_index), trial)
 
@@ -123,6 +124,14 @@ def trials_sharding(num_devices: int | None = None) -> NamedSharding:
     return NamedSharding(Mesh(devices, ("trials",)), PartitionSpec("trials"))
 
 
+def check_seed(seed) -> int:
+    """`seed` as an int, or a ValueError: base seeds are uint32 (the rng key of a larger or
+    negative Python int would need 64-bit integers)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
+        raise ValueError(f"base seed must be an integer in [0, 2**32), got {seed!r}")
+    return int(seed)
+
+
 class Evaluator:
     """Compiled evaluation of one TrialBatch's bucket with a guided policy (or the expert)."""
 
@@ -148,7 +157,7 @@ class Evaluator:
         `run_chunk(..., with_steps=True)` says how many control steps ran. Off: every chunk
         simulates all `wait_steps + max_steps` (what the fixed-length benchmarks time)."""
         self.batch = batch
-        self.seed = seed
+        self.seed = check_seed(seed)  # the default of `run_chunk`'s traced `seed`
         if impl == "warp" and num_devices is None:
             num_devices = 1
         self.sharding = trials_sharding(num_devices)
@@ -176,7 +185,7 @@ class Evaluator:
             axis = TRIALS_AXIS if early_exit else None
             rollout = make_rollout(env, guided_apply, rollout_cfg, axis_name=axis)
 
-            def one(policy_params, ti, trial, omega):
+            def one(policy_params, seed, ti, trial, omega):
                 task = jax.tree.map(lambda x: x[ti], params_all)
                 rng = trial_rng(seed, global_index[ti], trial)
                 return rollout(policy_params, task, tokens_all[ti], rng, omega, horizons[ti])
@@ -185,12 +194,14 @@ class Evaluator:
 
             total = rollout_cfg.wait_steps + rollout_cfg.max_steps
 
-            def one(policy_params, ti, trial, omega):
+            def one(policy_params, seed, ti, trial, omega):
                 task = jax.tree.map(lambda x: x[ti], params_all)
                 rng = trial_rng(seed, global_index[ti], trial)
                 return rollout(task, rng, horizons[ti]), jnp.int32(total)
 
-        self._fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0), axis_name=TRIALS_AXIS))
+        # the base seed is an input like the trials and omega: one program serves every seed
+        self._fn = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0), axis_name=TRIALS_AXIS))
+        self._replicated = NamedSharding(self.sharding.mesh, PartitionSpec())
         self._compiled: dict[int, object] = {}
 
     def padded_size(self, chunk_size: int) -> int:
@@ -215,7 +226,8 @@ class Evaluator:
             jax.ShapeDtypeStruct((size,), dt, sharding=self.sharding)
             for dt in (jnp.int32, jnp.int32, jnp.float32)
         ]
-        self._compiled[size] = self._fn.lower(policy_params, *specs).compile()
+        seed = jax.ShapeDtypeStruct((), jnp.uint32, sharding=self._replicated)
+        self._compiled[size] = self._fn.lower(policy_params, seed, *specs).compile()
         return time.time() - t0
 
     def is_compiled(self, chunk_size: int) -> bool:
@@ -223,13 +235,19 @@ class Evaluator:
         return self._size(chunk_size) in self._compiled
 
     def run_chunk(
-        self, policy_params, sel: np.ndarray, chunk_size: int, omega=None, with_steps: bool = False
+        self,
+        policy_params,
+        sel: np.ndarray,
+        chunk_size: int,
+        omega=None,
+        with_steps: bool = False,
+        seed: int | None = None,
     ):
         """Metrics (host numpy) of trials `sel` (indices into the batch), padded to chunk_size;
         with `with_steps`, (metrics, control steps the chunk's loop simulated).
 
-        `omega` (f32[len(batch)]) replaces the batch's guidance scales: a traced input, so any
-        values reuse the compiled program.
+        `omega` (f32[len(batch)]) replaces the batch's guidance scales and `seed` the base seed
+        (default: the constructor's): traced inputs, so any values reuse the compiled program.
         """
         b = self.batch
         n = len(sel)
@@ -246,9 +264,11 @@ class Evaluator:
             distributed.to_global(np.asarray(x[pad], dt), self.sharding)
             for x, dt in ((b.task_index, np.int32), (b.trial, np.int32), (om, np.float32))
         ]
+        s = self.seed if seed is None else check_seed(seed)
+        base = distributed.to_global(np.asarray(s, np.uint32), self._replicated)
         with warp_backend.gc_paused(self.impl):  # Warp's callbacks run until to_host returns
             out, steps = distributed.to_host(
-                self._compiled.get(size, self._fn)(policy_params, *args)
+                self._compiled.get(size, self._fn)(policy_params, base, *args)
             )
         metrics = jax.tree.map(lambda x: x[:n], out)
         return (metrics, int(steps[0])) if with_steps else metrics

@@ -298,10 +298,10 @@ def _plan_work(
         apply, params = guided_apply_for(unit, flow_mode, schedule)
         size = chunk_shape(chunk_size, len(unit.batch.task_index), pad)
         rcfg = rollout_cfg(unit.batch.max_steps)
-        # everything the program depends on but its inputs (params, trials, omega): `evaluators`
-        # may be a ProgramCache's, kept across sweeps with other seeds and protocols
+        # everything the program depends on but its inputs (params, seed, trials, omega):
+        # `evaluators` may be a ProgramCache's, kept across sweeps with other seeds and protocols
         program = (unit.head, program_of(unit.guidance), unit.cond.config, flow_mode, schedule)
-        key = (id(unit.batch), *program, impl, seed, rcfg, size)
+        key = (id(unit.batch), *program, impl, rcfg, size)
         ev = evaluators.get(key)
         if ev is None:
             tokens = unit.batch.tokens_for(unit.cond.config)
@@ -388,7 +388,8 @@ def run(
             k = c - unit.first_chunk
             sel = np.arange(k * chunk_size, min((k + 1) * chunk_size, n))
             t0 = time.time()
-            metrics, ran = ev.run_chunk(params, sel, size, with_steps=True)  # one shape per unit
+            # one shape per unit
+            metrics, ran = ev.run_chunk(params, sel, size, with_steps=True, seed=seed)
             dt = time.time() - t0
             extra = {"head": unit.head, "guidance": unit.guidance}
             recs = records(unit.batch, sel, metrics, extra)
