@@ -152,15 +152,18 @@ _HELD_OUT_PRETRAIN = ("libero_object/0", "libero_goal/0", "libero_10/0")
 
 PRESETS = {
     # the GPU recipe: the paper's 50 demos per in-domain task, a d_model 128 x 4-layer model
-    # reading 40 token ids (20 words), 16,000 finetuning steps, the bundled recipe's null shares
-    # (15% of the VLA's finetuning instructions, 30% of R2's; see below). On expert revision 2's
-    # demos its L1 VLA reaches 91.7% in-domain success on validation seed 101 and 92.8% on seed 7
-    # (docs/results/gpu_recipe_rev2_h100_2026-12-22; the size and steps were picked among
-    # 64 x 2 / 128 x 4 and 4,000 / 16,000 steps on the previous expert's demos, read on seed 7):
-    # ~6 min on one H100 for the L1 head, demos included
+    # reading 40 token ids (20 words), 8,000 finetuning steps, the bundled recipe's null shares
+    # (15% of the VLA's finetuning instructions, 30% of R2's; see below). The steps were chosen
+    # on validation seed 101 among 4,000 / 8,000 / 16,000 on expert revision 2's demos
+    # (docs/results/recipe_choice_h100_2026-12-22): the recipe must reach >= 80% in-domain
+    # success AND show the shortcut (CF-Spatial biased > faithful grounding) AND leave CAG a
+    # language signal to amplify. 4,000: 81.0% in-domain, no shortcut (faithful 43 / biased 39%
+    # grounding); 16,000: 91.7%, a strong shortcut (21 / 70%) that CAG hardly moves (the
+    # instructed and null branches barely differ); 8,000: 90.0%, 33 / 59%, and CAG-TF at omega 2
+    # +18.7 / -12.0 pp. ~2 min of training on one H100 for the L1 head (~4 min of demos first)
     "default": BundleConfig(
         data=demos.DataConfig(pretrain_layouts=_HELD_OUT_PRETRAIN),
-        finetune_steps=16000,
+        finetune_steps=8000,
         finetune_language_dropout=0.15,
         r2_language_dropout=0.3,
         d_model=128,
@@ -546,7 +549,8 @@ def install(
     lora_storage: str = LORA_STORAGE[0],
 ) -> None:
     """Writes the exported policies (but the pretrained bases) into ``dest`` with their weights
-    stored in ``dtype``, and ``BUNDLE.json`` recording the recipe and the storage.
+    stored in ``dtype``, and ``BUNDLE.json`` recording, per head, the recipe and the storage
+    (`read_record`; heads installed before and not now keep their records).
 
     ``lora_storage="adapters"`` stores each R4 VA as its LoRA adapters over the installed VLA
     (``va_lora_l1`` over ``vla_l1``: a few percent of its size; it loads as that VLA's weights
@@ -567,14 +571,42 @@ def install(
     for name in sorted(installed, key=lambda n: bases[n] is not None):
         base = dest / bases[name] if bases[name] and lora_storage == "adapters" else None
         ckpt.export_policy(exported[name], dest / name, dtype=dtype, overwrite=True, lora_base=base)
-    meta = {
+    made = {
         "bundle_config": config_record(cfg),
         "export_dtype": dtype,
         "lora_storage": lora_storage,
         "device": str(jax.devices()[0].device_kind),
         "expert_revision": expert_lib.REVISION,  # of the demos the policies were trained on
     }
-    (dest / "BUNDLE.json").write_text(json.dumps(meta, indent=2, default=str))
+    made["bundle_config"].pop("heads")
+    heads = {name.rsplit("_", 1)[1] for name in installed}  # vla_l1 -> l1
+    # a head installed earlier (another call, machine or recipe) keeps its own record while its
+    # policies are still there: the record says how each installed head was made
+    kept = {
+        h: r for h, r in read_record(dest).items() if h not in heads and any(dest.glob(f"*_{h}"))
+    }
+    record = {"heads": {**kept, **{h: made for h in sorted(heads)}}}
+    (dest / BUNDLE_RECORD).write_text(json.dumps(record, indent=2, default=str))
+
+
+BUNDLE_RECORD = "BUNDLE.json"
+
+
+def read_record(dest: Path = CHECKPOINT_DIR) -> dict[str, dict]:
+    """How each installed head was made: {head: {bundle_config (without heads), export_dtype,
+    lora_storage, device, expert_revision}}; {} when ``dest`` has no record.
+
+    Reads the one-recipe record that installs wrote before 2026-12-22 too (every head of its
+    ``bundle_config.heads`` made by that recipe)."""
+    path = Path(dest) / BUNDLE_RECORD
+    if not path.exists():
+        return {}
+    meta = json.loads(path.read_text())
+    if "heads" in meta:
+        return meta["heads"]
+    config = {k: v for k, v in meta["bundle_config"].items() if k != "heads"}
+    flat = {**meta, "bundle_config": config}
+    return {h: flat for h in meta["bundle_config"]["heads"]}
 
 
 def main(argv: list[str] | None = None) -> int:

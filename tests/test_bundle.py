@@ -29,9 +29,16 @@ def test_a_work_dir_keeps_its_recipe(tmp_path):
 def test_the_bundled_recipe_still_reads_as_its_preset():
     """Fields added since the bundle was made stay out of the record at their defaults, so the
     shipped checkpoints' recipe (and every older work dir and knob-study run) still matches."""
-    shipped = json.loads((Path(bundle.CHECKPOINT_DIR) / "BUNDLE.json").read_text())
+    shipped = bundle.read_record(Path(bundle.CHECKPOINT_DIR))
+    # the L1 family: the GPU recipe (H100, 2026-12-22); the flow family: the CPU recipe bundled
+    # since 2026-12-18 (README, "Bundled checkpoints")
+    made_by = {"l1": "default", "flow": "cpu_all_default"}
+    assert sorted(shipped) == sorted(made_by)
+    for head, preset in made_by.items():
+        record = bundle.config_record(bundle.PRESETS[preset])
+        record.pop("heads")
+        assert shipped[head]["bundle_config"] == record, head
     record = bundle.config_record(bundle.PRESETS["cpu_all_default"])
-    assert shipped["bundle_config"] == record
     assert "p_articulated" not in record["data"]["randomize"]
     on = dataclasses.replace(
         TINY, data=dataclasses.replace(TINY.data, randomize=RandomConfig(p_articulated=0.5))

@@ -12,7 +12,7 @@ import shlex
 
 import pytest
 
-from mjx_cf import sweep, sweep_args
+from mjx_cf import bundle, sweep, sweep_args
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.policies import checkpoint as ckpt
@@ -72,7 +72,7 @@ def test_sweep_end_to_end(uninterrupted, capsys):
     vla = str(sweep_lib.CHECKPOINT_DIR / "vla_l1")
     assert list(weights) == [vla]
     _, step, meta = ckpt.read_metadata(vla)
-    bundled = json.loads((sweep_lib.CHECKPOINT_DIR / "BUNDLE.json").read_text())
+    bundled = bundle.read_record(sweep_lib.CHECKPOINT_DIR)["l1"]
     assert weights[vla] == {
         "step": step,
         "stored_dtype": bundled.get("export_dtype", "float32"),
@@ -114,8 +114,8 @@ def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeyp
 
 def test_kept_programs_are_keyed_on_what_they_bake_in():
     """Builds evaluators (no compiling) through a ProgramCache as `sweep.main` does: the same
-    sweep again adds none, another seed or horizon adds its own, and trials pushed out of the
-    cache take their evaluators with them."""
+    sweep again adds none, nor does another seed (an input of the program), another horizon adds
+    its own, and trials pushed out of the cache take their evaluators with them."""
     cache = sweep_lib.ProgramCache(max_trial_sets=4)  # a plan here uses 2: omega 1, omegas 0,2
 
     def keys(seed=5, max_steps=24, trials=1):
@@ -129,9 +129,9 @@ def test_kept_programs_are_keyed_on_what_they_bake_in():
     first = keys()
     assert len(first) == 2  # single-branch + two-branch
     assert keys() == first
-    assert len(keys(seed=6) - first) == 2
-    assert len(keys(max_steps=30)) == 6
+    assert keys(seed=6) == first
+    assert len(keys(max_steps=30)) == 4
     keys(trials=2)  # a second plan: both kept
-    assert len(cache.evaluators) == 8
+    assert len(cache.evaluators) == 6
     keys(trials=3)  # a third: the first plan's trial sets and their 6 evaluators go
     assert len(cache.evaluators) == 4 and not set(cache.evaluators) & first

@@ -1,5 +1,6 @@
 """Training, checkpoints, resume, variants and the CLI on the synthetic toy (tiny preset)."""
 
+import dataclasses
 import json
 import shutil
 
@@ -168,9 +169,42 @@ def test_the_bundle_installs_its_policies_in_the_export_dtype(vla_run, tmp_path)
     assert sorted(p.name for p in (tmp_path / "pkg").iterdir()) == ["BUNDLE.json", "vla_l1"]
     _, _, params = ckpt.load_policy(tmp_path / "pkg" / "vla_l1")
     assert _equal_trees(params, _rounded_to_float16(vla_run.params))  # the default: float16
-    meta = json.loads((tmp_path / "pkg" / "BUNDLE.json").read_text())
+    (meta,) = bundle.read_record(tmp_path / "pkg").values()  # the one head installed
     assert meta["export_dtype"] == "float16"
-    assert meta["bundle_config"] == bundle.config_record(bundle.PRESETS["tiny"])
+    recipe = bundle.config_record(bundle.PRESETS["tiny"])
+    assert meta["bundle_config"] == {k: v for k, v in recipe.items() if k != "heads"}
+
+
+def test_the_bundle_record_keeps_each_installed_heads_recipe(vla_run, tmp_path):
+    """A head installed by another call (another machine or recipe) keeps its own record while
+    its policies are installed; reinstalling a head replaces its record, a removed head's goes."""
+    from mjx_cf import bundle
+
+    full = ckpt.export_policy(vla_run.run_dir, tmp_path / "fp32")
+    pkg = tmp_path / "pkg"
+    l1 = dataclasses.replace(bundle.PRESETS["tiny"], heads=("l1",))
+    flow = dataclasses.replace(l1, heads=("flow",), finetune_steps=41)
+    bundle.install(l1, {"vla_l1": full}, dest=pkg)
+    bundle.install(flow, {"vla_flow": full, "va_flow": full}, dest=pkg, dtype="float32")
+    record = bundle.read_record(pkg)
+    assert sorted(record) == ["flow", "l1"]
+    assert record["l1"]["bundle_config"]["finetune_steps"] == l1.finetune_steps
+    assert record["l1"]["export_dtype"] == "float16"
+    assert record["flow"]["bundle_config"]["finetune_steps"] == 41
+    assert record["flow"]["export_dtype"] == "float32"
+    bundle.install(flow, {"vla_l1": full}, dest=pkg)  # l1 policies from the flow recipe's call
+    assert bundle.read_record(pkg)["l1"]["bundle_config"]["finetune_steps"] == 41
+    shutil.rmtree(pkg / "vla_l1")
+    bundle.install(flow, {"vla_flow": full}, dest=pkg)
+    assert sorted(bundle.read_record(pkg)) == ["flow"]
+    # a one-recipe record (installs before 2026-12-22) reads as that recipe for each of its heads
+    old = {"bundle_config": {**bundle.config_record(l1), "heads": ["l1", "flow"]}, "device": "cpu"}
+    (pkg / "BUNDLE.json").write_text(json.dumps(old))
+    record = bundle.read_record(pkg)
+    assert sorted(record) == ["flow", "l1"]
+    assert record["flow"] == record["l1"]
+    assert "heads" not in record["l1"]["bundle_config"]
+    assert bundle.read_record(tmp_path / "nothing") == {}
 
 
 @pytest.mark.filterwarnings(
@@ -471,7 +505,7 @@ def _check_adapter_exports(vla_run, lora, tmp_path):
             merged, _ = model_lib.zero_unread(lora.config.model, rounded)
             assert _equal_trees(model_lib.to_pure_dict(installed), merged)
             assert "lora_base" not in meta
-        assert json.loads((pkg / "BUNDLE.json").read_text())["lora_storage"] == storage
+        assert bundle.read_record(pkg)["l1"]["lora_storage"] == storage
     # replacing the base after the adapters were installed over it is caught at load
     ckpt.export_policy(vla_run.run_dir, tmp_path / "bundle_adapters" / "vla_l1", overwrite=True)
     with pytest.raises(ckpt.CheckpointError, match="has checksum .* exported over"):

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU recipe end to end in resumable device calls (each <= 10 min, machine kept warm):
-#   [SET='heads=l1 ...'] [GUIDANCE='none'] [HEAD=both] [EVAL_SEED=101] [BUNDLE_WORK=dir EVAL_RUN=dir] bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]
+#   [SET='heads=l1 ...'] [GUIDANCE='none'] [HEAD=both] [EVAL_SEED=101] [OMEGA=1.5,2,3] [BUNDLE_WORK=dir EVAL_RUN=dir] bash tools/gpu_bundle_eval.sh OUT DEADLINE_S [TRIALS]
 #   (SET: bundle --set overrides; GUIDANCE: the sweep's --guidance, default none va vision_only
 #   language_only; HEAD: the sweep's --head, default l1 (both: l1 and flow, as trained by default);
 #   EVAL_SEED: the sweep's --seed, default 7 (101: the validation seed, to choose a
@@ -12,8 +12,8 @@
 #    are cached in runs/gpu_bundle, so a call that runs out of time resumes in the next one),
 # 2. once it is exported, evaluates those checkpoints (L1 head, seed EVAL_SEED) on CF-Spatial
 #    and the in-domain tasks of all four LIBERO suites (issue 3's >= 80% target): no guidance,
-#    CAG-VA at omega 1.5 and 2 (the scales
-#    chosen on validation seed 101 for the bundled CPU checkpoints), and Tab. I's V only / L only
+#    CAG-VA at OMEGA (default 1.5 and 2, the scales chosen on validation seed 101 for the
+#    previous bundle's CPU checkpoints), and Tab. I's V only / L only
 #    (chunks in runs/gpu_eval: resumed by the next call).
 # writes OUT/bundle.log, OUT/checkpoints.tgz, OUT/manifests.tgz, OUT/sweep.log, OUT/report.tgz
 set -uo pipefail
@@ -31,7 +31,7 @@ if [ "$rc" != 0 ]; then echo "bundle unfinished (exit $rc): call again to resume
 tar -czf "$OUT/checkpoints.tgz" mjx_cf/checkpoints
 if [ -f "$RUN/run.json" ]; then R=--resume; else R=--overwrite; fi
 { time timeout $(( $(left) - 15 )) $PY -m mjx_cf.sweep --out "$RUN" $R --suite cf_spatial libero_spatial libero_object libero_goal libero_10 \
-    --trials "$TRIALS" --omega 1.5,2 --guidance $GUIDANCE --head "${HEAD:-l1}" --seed "${EVAL_SEED:-7}" --chunk-size 4096 ; } 2>&1 \
+    --trials "$TRIALS" --omega "${OMEGA:-1.5,2}" --guidance $GUIDANCE --head "${HEAD:-l1}" --seed "${EVAL_SEED:-7}" --chunk-size 4096 ; } 2>&1 \
   | grep -v -i "warp\|trial/s\]\|trials_per_s" | tee -a "$OUT/sweep.log"
 tar -C "$RUN" -czf "$OUT/report.tgz" $(cd "$RUN" && ls -d report.md results.json trials.csv run.json tables figures 2>/dev/null)
 ls -la "$OUT"
