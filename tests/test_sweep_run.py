@@ -46,12 +46,9 @@ def test_sweep_end_to_end(uninterrupted, capsys):
     printed = capsys.readouterr().out
     # one program for the single-branch variants (a traced modality mask), one for the two-branch
     assert "(2 compiled programs," in printed
-    # the one CF-Spatial instruction past 12 words is named, with what the policy misses
-    assert (
-        "next to the cookie box and place it on the plate' is read as its first 12 words "
-        in printed
-    )
-    assert "(without 'plate')" in printed
+    # the bundled L1 VLA reads 40 token ids (20 words): no CF-Spatial instruction is cut
+    # (test_an_instruction_read_cut_short_is_named: the note for a policy that cuts one)
+    assert "is read as its first" not in printed
     for name in ("results.json", "trials.csv", "report.md", "run.json"):
         assert (uninterrupted / name).is_file(), name
     rows = _rows(uninterrupted)
@@ -110,6 +107,16 @@ def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeyp
     capsys.readouterr()
     assert sweep.main([*ARGS, "--max-steps", "30", "--out", str(out), "--resume"]) == 2
     assert "max_steps" in capsys.readouterr().err
+
+
+def test_an_instruction_read_cut_short_is_named():
+    """The sweep names each instruction a unit's policy reads cut short, with the words it
+    misses: the bundled flow VLA reads 24 token ids (12 words), the L1 VLA 40."""
+    units = sweep_lib.plan(["libero_cf_spatial"], ["l1", "flow"], ["none"], [1.0], 1, 8)
+    (line,) = sweep_lib.truncated_instructions(units)
+    assert "next to the cookie box and place it on the plate' is read as its first 12 words" in line
+    assert "(without 'plate')" in line and "(model.max_tokens=24)" in line
+    assert not sweep_lib.truncated_instructions([u for u in units if u.head == "l1"])
 
 
 def test_kept_programs_are_keyed_on_what_they_bake_in():
