@@ -135,6 +135,8 @@ def test_defaults_and_normalization(tmp_path):
         (["--policy", "/nonexistent/ckpt"], "--policy '/nonexistent/ckpt' does not exist"),
         (["--resume", "--overwrite"], "contradict"),
         (["--impl", "wrap"], "Did you mean 'warp'"),
+        (["--seed", "-1"], r"--seed -1 must be in \[0, 2\*\*32\)"),
+        (["--seed", str(2**32)], "a uint32 base seed"),
     ],
 )
 def test_validation_errors(tmp_path, argv, message):
