@@ -29,6 +29,7 @@ import numpy as np
 
 from mjx_cf import distributed
 from mjx_cf.env import warp_backend
+from mjx_cf.evaluate.runner import check_seed
 from mjx_cf.guidance.cag import (
     FLOW_MODES,
     GUIDANCE_VARIANTS,
@@ -509,8 +510,10 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
         )
     if not math.isfinite(args.omega_start) or args.omega_start < 0:
         raise SweepArgError(f"--omega-start {args.omega_start} must be finite and >= 0.")
-    if not 0 <= args.seed < 2**32:
-        raise SweepArgError(f"--seed {args.seed} must be in [0, 2**32) (a uint32 base seed).")
+    try:
+        check_seed(args.seed)
+    except ValueError as e:
+        raise SweepArgError(f"--seed {args.seed}: {e} (a uint32 base seed).") from None
     if args.replan < 1:
         raise SweepArgError(f"--replan {args.replan} must be >= 1.")
     if args.wait_steps < 0:

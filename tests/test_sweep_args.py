@@ -135,7 +135,7 @@ def test_defaults_and_normalization(tmp_path):
         (["--policy", "/nonexistent/ckpt"], "--policy '/nonexistent/ckpt' does not exist"),
         (["--resume", "--overwrite"], "contradict"),
         (["--impl", "wrap"], "Did you mean 'warp'"),
-        (["--seed", "-1"], r"--seed -1 must be in \[0, 2\*\*32\)"),
+        (["--seed", "-1"], r"--seed -1: base seed must be an integer in \[0, 2\*\*32\)"),
         (["--seed", str(2**32)], "a uint32 base seed"),
     ],
 )

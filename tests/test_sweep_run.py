@@ -7,6 +7,7 @@ programs kept across sweeps are keyed on everything they bake in (seed, horizon,
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import shlex
 
@@ -111,12 +112,17 @@ def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeyp
 
 def test_an_instruction_read_cut_short_is_named():
     """The sweep names each instruction a unit's policy reads cut short, with the words it
-    misses: the bundled flow VLA reads 24 token ids (12 words), the L1 VLA 40."""
-    units = sweep_lib.plan(["libero_cf_spatial"], ["l1", "flow"], ["none"], [1.0], 1, 8)
-    (line,) = sweep_lib.truncated_instructions(units)
+    misses: at 24 token ids (12 words) one CF-Spatial instruction loses its last word; at the
+    bundled L1 VLA's 40 none does."""
+    (unit,) = sweep_lib.plan(["libero_cf_spatial"], ["l1"], ["none"], [1.0], 1, 8)
+    assert unit.cond.config.max_tokens == 40
+    assert not sweep_lib.truncated_instructions([unit])
+    short = dataclasses.replace(
+        unit.cond, config=dataclasses.replace(unit.cond.config, max_tokens=24)
+    )
+    (line,) = sweep_lib.truncated_instructions([dataclasses.replace(unit, cond=short)])
     assert "next to the cookie box and place it on the plate' is read as its first 12 words" in line
     assert "(without 'plate')" in line and "(model.max_tokens=24)" in line
-    assert not sweep_lib.truncated_instructions([u for u in units if u.head == "l1"])
 
 
 def test_kept_programs_are_keyed_on_what_they_bake_in():
