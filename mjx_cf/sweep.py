@@ -138,8 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     reused = f", {stats['reused']} kept from an earlier sweep" if stats["reused"] else ""
     print(
         f"\n{len(records)} trials in {wall:.1f} s ({stats['compiles']} compiled programs{reused}, "
-        f"{stats['compile_seconds']:.1f} s compiling in parallel; then {sps:,.0f} simulated control "
-        f"steps/s) on {device['summary']}; report: {rep.markdown}"
+        f"the last ready after {stats['compile_seconds']:.1f} s, chunks running meanwhile; "
+        f"{sps:,.0f} simulated control steps/s while they ran) on {device['summary']}; "
+        f"report: {rep.markdown}"
     )
     return 0
 

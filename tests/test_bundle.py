@@ -29,9 +29,8 @@ def test_the_bundled_recipe_still_reads_as_its_preset():
     """Fields added since the bundle was made stay out of the record at their defaults, so the
     shipped checkpoints' recipe (and every older work dir and knob-study run) still matches."""
     shipped = bundle.read_record(Path(bundle.CHECKPOINT_DIR))
-    # the L1 family: the GPU recipe (H100, 2026-12-22); the flow family: the CPU recipe bundled
-    # since 2026-12-18 (README, "Bundled checkpoints")
-    made_by = {"l1": "default", "flow": "cpu_all_default"}
+    # both families: the GPU recipe (H100, 2026-12-22; README, "Bundled checkpoints")
+    made_by = {"l1": "default", "flow": "default"}
     assert sorted(shipped) == sorted(made_by)
     for head, preset in made_by.items():
         record = bundle.config_record(bundle.PRESETS[preset])

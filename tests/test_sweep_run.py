@@ -110,6 +110,37 @@ def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeyp
     assert "max_steps" in capsys.readouterr().err
 
 
+def test_chunks_run_while_other_programs_still_compile(uninterrupted, monkeypatch):
+    """The sweep writes each chunk once its own program is built: a run whose two-branch
+    program never finishes compiling (here its compile fails, as a time limit would cut it off)
+    has still written the single-branch chunks, with the uninterrupted run's records."""
+    units = sweep_lib.plan(
+        ["libero_cf_spatial"], ["l1"], ["none", "vision_only", "tf"], [0.0, 2.0], 1, 8,
+        cache=sweep.PROGRAMS,
+    )  # fmt: skip
+    # the module's sweep compiled both programs: keep the single-branch one, rebuild the other
+    two_branch = sweep_lib.program_of("tf")
+    evaluators = {k: ev for k, ev in sweep.PROGRAMS.evaluators.items() if k[2] != two_branch}
+    real = sweep_lib.Evaluator.compile
+
+    def cut_off(self, *a, **k):
+        if any(ev is self for key, ev in evaluators.items() if key[2] == two_branch):
+            raise Killed("the two-branch program's compile was cut off")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(sweep_lib.Evaluator, "compile", cut_off)
+    written = {}
+    cfg = lambda m: RolloutConfig(max_steps=min(m, 24), wait_steps=10, replan=4)  # noqa: E731
+    with pytest.raises(Killed):
+        sweep_lib.run(units, set(range(CHUNKS)), written.__setitem__, 8, 5, cfg,
+                      evaluators=evaluators)  # fmt: skip
+    assert sorted(written) == [0, 1, 2, 3]  # none and vision_only: 15 trials each, 8 a chunk
+    fields = ("guidance", "task_index", "seed", "first_touched", "faithful_success")
+    got = [tuple(str(r[f]).lower() for f in fields) for recs in written.values() for r in recs]
+    want = [tuple(r[f] for f in fields) for r in _rows(uninterrupted) if r["guidance"] != "tf"]
+    assert sorted(got) == sorted(want)  # trials.csv writes booleans as true / false
+
+
 def test_an_instruction_read_cut_short_is_named():
     """The sweep names each instruction a unit's policy reads cut short, with the words it
     misses: at 24 token ids (12 words) one CF-Spatial instruction loses its last word; at the

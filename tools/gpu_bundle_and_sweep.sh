@@ -12,7 +12,7 @@ mkdir -p "$OUT" "$WORK"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
 { time timeout "$T_BUNDLE" python -m mjx_cf.bundle --work "$WORK" --preset default --set heads="$HEADS" --export ; } 2>&1 \
   | grep -v -i "warp\|it/s\]\|ep/s\]" | tee "$OUT/bundle.log"
-tar -czf "$OUT/checkpoints.tgz" mjx_cf/checkpoints
+tar -czf - mjx_cf/checkpoints | split -b 15M - "$OUT/checkpoints.tgz.part"  # a file over 16 MiB does not come back: cat checkpoints.tgz.part* | tar -xz
 for h in ${HEADS//,/ }; do
   { time timeout "$T_SWEEP" python -m mjx_cf.sweep --suite libero_cf_spatial libero_spatial \
       --trials "$TRIALS" --omega 0:3:n4 --guidance ${GUIDANCE//,/ } --head "$h" \

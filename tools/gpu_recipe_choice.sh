@@ -13,7 +13,7 @@
 #    at OMEGA.
 # Runs resume: call again with the same CANDS (a finished sweep is skipped, an unfinished one
 # continues from its last chunk).
-# writes OUT/NAME/{bundle.log,ck.tgz,in.log,cf.log,in.tgz,cf.tgz}
+# writes OUT/NAME/{bundle.log,ck.tgz.part*,in.log,cf.log,in.tgz,cf.tgz}
 set -uo pipefail
 OUT=${1:?out dir}; DEADLINE=${2:-560}; SEED=${SEED:-101}; OMEGA=${OMEGA:-1.5,2,3}; TRIALS=${TRIALS:-10}
 T0=$(date +%s); left() { echo $(( DEADLINE - ($(date +%s) - T0) )); }
@@ -41,7 +41,7 @@ for c in "${CANDS[@]}"; do
         --export --set heads=l1 $set ; } 2>&1 | grep -v -i "warp\|it/s\]\|ep/s\]" > "$OUT/$name/bundle.log"
     rc=${PIPESTATUS[0]}
     [ "$rc" = 0 ] || { echo "$name: bundle unfinished (exit $rc): call again to resume"; ls -la "$OUT"/*; exit 0; }
-    tar -czf "$OUT/$name/ck.tgz" mjx_cf/checkpoints
+    tar -czf - mjx_cf/checkpoints | split -b 15M - "$OUT/$name/ck.tgz.part"  # a file over 16 MiB does not come back
   fi
   [ -z "$FIRST" ] && ls -d "$W"/data/*.parts >/dev/null 2>&1 && FIRST=$name
   sweep "$name" in --suite libero_spatial libero_object libero_goal libero_10 --guidance none

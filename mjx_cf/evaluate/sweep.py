@@ -359,10 +359,12 @@ def run(
     same batch object, head, program and model config reuse them whatever their parameters (the
     knob study runs every point's policies through one set of programs).
 
-    Every program the pending chunks need is built first and compiled ahead of time in parallel
-    threads (`compile_workers`, default: the host's cores, at most 8; XLA compiles release the
-    GIL), then the chunks run in plan order; `compiled()`, if given, is called in between (so
-    a caller timing its chunks can leave the compiles out). `impl` is the physics ("jax" or
+    Every program the pending chunks need is compiled ahead of time in parallel threads
+    (`compile_workers`, default: the host's cores, at most 8; XLA compiles release the GIL)
+    while the chunks run in plan order, each once its program is built, so a run stopped by a
+    time limit has written every chunk it finished; `compiled()`, if given, waits for every
+    compile and is called before the first chunk (so a caller timing its chunks can leave the
+    compiles out). `impl` is the physics ("jax" or
     "warp", `Env`'s). A unit smaller than `chunk_size` runs one chunk of its own size, or,
     with `pad`, one chunk of `chunk_size` (padded: it shares the program of the bucket's larger
     units, as the reproduction's chunk plans assume).
@@ -373,16 +375,23 @@ def run(
     work, to_compile = _plan_work(
         units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad
     )
-    t0 = time.time()
+    start = time.time()
     workers = compile_workers or min(8, os.cpu_count() or 1)
-    with ThreadPoolExecutor(max(1, min(workers, len(to_compile)))) as ex:
-        list(ex.map(lambda a: a[0].compile(a[1], a[2]), to_compile))
+    pool = ThreadPoolExecutor(max(1, min(workers, len(to_compile))))
+    building = {id(ev): pool.submit(ev.compile, params, size) for ev, params, size in to_compile}
+    pool.shutdown(wait=False)  # compiles go on in the threads while finished programs run
+    ready = [start]  # when each compile ended (appended from the compiling threads)
+    for f in building.values():
+        f.add_done_callback(lambda _: ready.append(time.time()))
     stats["compiles"] = len(to_compile)
     stats["reused"] = len({id(w[2]) for w in work}) - len(to_compile)  # compiled by an earlier run
-    stats["compile_seconds"] = time.time() - t0
-    if compiled is not None:
+    if compiled is not None:  # the caller times its chunks: every compile is done before them
+        for f in building.values():
+            f.result()
         compiled()
     for unit, todo, ev, params, size in work:
+        if id(ev) in building:  # a chunk is written as soon as its program is built (a run cut
+            building[id(ev)].result()  # off by a time limit keeps them), plan order otherwise
         n = len(unit.batch.task_index)
         for c in todo:
             k = c - unit.first_chunk
@@ -397,7 +406,8 @@ def run(
             steps = len(sel) * ran  # simulated: the loop stops once the chunk's trials are done
             stats["trials"] += len(sel)
             stats["control_steps"] += steps
-            stats["seconds"] += dt
+            stats["seconds"] += dt  # with compiles still running beside it, on a CPU host
             if progress is not None:
                 progress(len(sel), dt)
+    stats["compile_seconds"] = max(ready) - start  # until the last program was ready
     return stats
