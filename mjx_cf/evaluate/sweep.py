@@ -379,35 +379,37 @@ def run(
     workers = compile_workers or min(8, os.cpu_count() or 1)
     pool = ThreadPoolExecutor(max(1, min(workers, len(to_compile))))
     building = {id(ev): pool.submit(ev.compile, params, size) for ev, params, size in to_compile}
-    pool.shutdown(wait=False)  # compiles go on in the threads while finished programs run
     ready = [start]  # when each compile ended (appended from the compiling threads)
     for f in building.values():
         f.add_done_callback(lambda _: ready.append(time.time()))
     stats["compiles"] = len(to_compile)
     stats["reused"] = len({id(w[2]) for w in work}) - len(to_compile)  # compiled by an earlier run
-    if compiled is not None:  # the caller times its chunks: every compile is done before them
-        for f in building.values():
-            f.result()
-        compiled()
-    for unit, todo, ev, params, size in work:
-        if id(ev) in building:  # a chunk is written as soon as its program is built (a run cut
-            building[id(ev)].result()  # off by a time limit keeps them), plan order otherwise
-        n = len(unit.batch.task_index)
-        for c in todo:
-            k = c - unit.first_chunk
-            sel = np.arange(k * chunk_size, min((k + 1) * chunk_size, n))
-            t0 = time.time()
-            # one shape per unit
-            metrics, ran = ev.run_chunk(params, sel, size, with_steps=True, seed=seed)
-            dt = time.time() - t0
-            extra = {"head": unit.head, "guidance": unit.guidance}
-            recs = records(unit.batch, sel, metrics, extra)
-            write_chunk(c, recs)
-            steps = len(sel) * ran  # simulated: the loop stops once the chunk's trials are done
-            stats["trials"] += len(sel)
-            stats["control_steps"] += steps
-            stats["seconds"] += dt  # with compiles still running beside it, on a CPU host
-            if progress is not None:
-                progress(len(sel), dt)
+    try:  # compiles go on in the threads while the chunks of built programs run
+        if compiled is not None:  # the caller times its chunks: every compile is done before them
+            for f in building.values():
+                f.result()
+            compiled()
+        for unit, todo, ev, params, size in work:
+            if id(ev) in building:  # a chunk is written as soon as its program is built (a run cut
+                building[id(ev)].result()  # off by a time limit keeps them), plan order otherwise
+            n = len(unit.batch.task_index)
+            for c in todo:
+                k = c - unit.first_chunk
+                sel = np.arange(k * chunk_size, min((k + 1) * chunk_size, n))
+                t0 = time.time()
+                # one shape per unit
+                metrics, ran = ev.run_chunk(params, sel, size, with_steps=True, seed=seed)
+                dt = time.time() - t0
+                extra = {"head": unit.head, "guidance": unit.guidance}
+                recs = records(unit.batch, sel, metrics, extra)
+                write_chunk(c, recs)
+                steps = len(sel) * ran  # simulated: the loop stops once the chunk's trials are done
+                stats["trials"] += len(sel)
+                stats["control_steps"] += steps
+                stats["seconds"] += dt  # with compiles still running beside it, on a CPU host
+                if progress is not None:
+                    progress(len(sel), dt)
+    finally:  # an error or a kill: the compiles not started yet are dropped, not waited for
+        pool.shutdown(wait=False, cancel_futures=True)
     stats["compile_seconds"] = max(ready) - start  # until the last program was ready
     return stats
