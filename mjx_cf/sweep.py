@@ -115,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     stats = sweep_lib.run(
         units, pending, store.write_chunk if primary else discard, sweep.chunk_size, sweep.seed,
         _rollout_cfg(sweep), flow_mode=sweep.flow_mode, schedule=sweep.schedule,
-        progress=progress, impl=sweep.impl, evaluators=PROGRAMS.evaluators,
+        schedule_params=sweep.schedule_params(), progress=progress, impl=sweep.impl,
+        evaluators=PROGRAMS.evaluators,
     )  # fmt: skip
     bar.close()
     if not primary:

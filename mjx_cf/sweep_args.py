@@ -37,7 +37,7 @@ from mjx_cf.guidance.cag import (
     PRIOR_VARIANTS,
     GuidanceConfig,
 )
-from mjx_cf.guidance.schedules import SCHEDULES
+from mjx_cf.guidance.schedules import SCHEDULES, ScheduleParams
 from mjx_cf.metrics.io import (
     read_json,
     record_from_json,
@@ -374,6 +374,11 @@ class SweepArgs:
             "schedule_reverse seed chunk_size replan wait_steps max_steps impl"
         ).split()
         return to_jsonable({k: getattr(self, k) for k in keys})
+
+    def schedule_params(self) -> ScheduleParams:
+        """The schedule's traced parameters (--omega-start, --schedule-reverse), as the sweep's
+        two-branch programs take them (ignored by the constant schedule)."""
+        return ScheduleParams.create(self.omega_start, self.schedule_reverse)
 
     def guidance_configs(self) -> dict[tuple[str, str], GuidanceConfig]:
         """``GuidanceConfig`` per (head, guidance variant)."""

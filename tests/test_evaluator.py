@@ -271,6 +271,49 @@ def test_single_branch_units_share_one_apply_and_feed_the_vla_their_inputs(setup
         assert float(jnp.abs(got[variant] - got["none"]).max()) > 1e-3
 
 
+def test_the_schedules_parameters_reach_the_two_branch_program(setup):
+    """The sweep's two-branch program takes the schedule's omega_start and direction as traced
+    params (--omega-start, --schedule-reverse were once dropped on the way): with
+    after_first_contact, reversed, a trial not yet touched is guided at omega and a touched one
+    runs the conditional policy (omega 1); not reversed, the other way round; one trace serves
+    both directions. The policy alone, no physics."""
+    import jax.numpy as jnp
+
+    from mjx_cf.guidance import ScheduleParams
+    from mjx_cf.scenes.compile import NUM_FEATURES, NUM_TOKENS
+
+    batch, _, _ = setup
+    cond, uncond = policies_for("l1", "va", None, None)
+    unit = Unit("l1", "va", batch, cond, uncond, 0, 1)
+    n, omega = 4, jnp.float32(2.5)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    obs = {
+        "proprio": jax.random.uniform(k1, (n, 7), minval=-0.5, maxval=0.5),
+        "objects": 0.1 * jax.random.normal(k2, (n, NUM_TOKENS, NUM_FEATURES)),
+        "object_mask": jnp.ones((n, NUM_TOKENS), bool).at[:, -2:].set(False),
+    }
+    per_task = jnp.asarray(batch.tokens_for(cond.config))
+    tokens = per_task[jnp.arange(n) % per_task.shape[0]]
+    rng, progress = jax.random.PRNGKey(1), jnp.zeros(n)
+    touched = jnp.asarray([False, True, False, True])
+    const, p_const = guided_apply_for(unit, "final", "constant")
+    guided = {
+        w: jax.jit(const)(p_const, obs, tokens, rng, w, progress, touched) for w in (1.0, 2.5)
+    }
+    assert float(jnp.abs(guided[2.5] - guided[1.0]).max()) > 1e-3  # guidance changes the chunk
+    apply, _ = guided_apply_for(unit, "final", "after_first_contact")
+    counted = CountingApply(apply)
+    program = jax.jit(counted)
+    for reverse, (untouched_w, touched_w) in ((True, (2.5, 1.0)), (False, (1.0, 2.5))):
+        _, params = guided_apply_for(
+            unit, "final", "after_first_contact", ScheduleParams.create(1.0, reverse)
+        )
+        got = program(params, obs, tokens, rng, omega, progress, touched)
+        np.testing.assert_allclose(got[0::2], guided[untouched_w][0::2], atol=1e-6, rtol=0)
+        np.testing.assert_allclose(got[1::2], guided[touched_w][1::2], atol=1e-6, rtol=0)
+    assert counted.traces == 1
+
+
 def test_a_recorded_rollout_is_the_evaluators_trial(setup, single, reseeded):
     """``make_rollout(record=...)``, unbatched, runs the trial the vmapped evaluator scored (the
     same reset, rng and policy inputs: metrics equal up to float rounding of the batched policy

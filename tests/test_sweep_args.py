@@ -180,6 +180,16 @@ def test_denoise_schedule_valid_with_velocity_mode(tmp_path):
     assert s.guidance_configs()[("flow", "tf")].mixes_velocities
 
 
+def test_schedule_flags_become_the_programs_schedule_params(tmp_path):
+    """--omega-start and --schedule-reverse reach the traced ScheduleParams the sweep hands its
+    two-branch programs (the defaults: start 1, not reversed)."""
+    s = validate_args(parse(tmp_path), SUITES).schedule_params()
+    assert float(s.omega_start) == 1.0 and not bool(s.reverse)
+    argv = ["--schedule", "after_first_contact", "--omega-start", "0.5", "--schedule-reverse"]
+    s = validate_args(parse(tmp_path, *argv), SUITES).schedule_params()
+    assert float(s.omega_start) == 0.5 and bool(s.reverse)
+
+
 def test_argparse_rejects_bad_integers(tmp_path, capsys):
     for argv in (["--trials", "0"], ["--chunk-size", "x"], ["--seed", "1.5"]):
         with pytest.raises(SystemExit):

@@ -110,10 +110,14 @@ def test_killed_run_resumes_to_the_same_records(uninterrupted, tmp_path, monkeyp
     assert "max_steps" in capsys.readouterr().err
 
 
-def test_chunks_run_while_other_programs_still_compile(uninterrupted, monkeypatch):
+@pytest.mark.parametrize("overlap", [True, False], ids=["overlapping", "warp_on_a_gpu"])
+def test_chunks_run_while_other_programs_still_compile(uninterrupted, monkeypatch, overlap):
     """The sweep writes each chunk once its own program is built: a run whose two-branch
     program never finishes compiling (here its compile fails, as a time limit would cut it off)
-    has still written the single-branch chunks, with the uninterrupted run's records."""
+    has still written the single-branch chunks, with the uninterrupted run's records. Where
+    compiles may not overlap a run (`warp_backend.compiles_may_overlap_runs`: Warp on a GPU)
+    every compile comes first, so the same run writes none."""
+    monkeypatch.setattr(sweep_lib.warp_backend, "compiles_may_overlap_runs", lambda impl: overlap)
     units = sweep_lib.plan(
         ["libero_cf_spatial"], ["l1"], ["none", "vision_only", "tf"], [0.0, 2.0], 1, 8,
         cache=sweep.PROGRAMS,
@@ -134,6 +138,9 @@ def test_chunks_run_while_other_programs_still_compile(uninterrupted, monkeypatc
     with pytest.raises(Killed):
         sweep_lib.run(units, set(range(CHUNKS)), written.__setitem__, 8, 5, cfg,
                       evaluators=evaluators)  # fmt: skip
+    if not overlap:
+        assert written == {}
+        return
     assert sorted(written) == [0, 1, 2, 3]  # none and vision_only: 15 trials each, 8 a chunk
     fields = ("guidance", "task_index", "seed", "first_touched", "faithful_success")
     got = [tuple(str(r[f]).lower() for f in fields) for recs in written.values() for r in recs]

@@ -185,6 +185,24 @@ def test_graph_mode_names(monkeypatch):
     assert W.graph_mode() is None
 
 
+def test_no_compile_beside_a_warp_run_on_a_gpu(monkeypatch):
+    """Compiles may run beside a chunk except for Warp on a GPU under a graph-capturing mode
+    (Warp's capture fails beside XLA's compiles): the JAX backend anywhere, Warp on a CPU, and
+    Warp on a GPU with graph mode "none" may overlap them; Warp on a GPU in its default mode
+    and in "auto" (MJX's choice) may not."""
+    monkeypatch.delenv(W.GRAPH_MODE_ENV, raising=False)
+    assert W.compiles_may_overlap_runs("jax")
+    if jax.default_backend() == "cpu":
+        assert W.compiles_may_overlap_runs("warp")
+    monkeypatch.setattr(W.jax, "default_backend", lambda: "gpu")
+    assert W.compiles_may_overlap_runs("jax")
+    assert not W.compiles_may_overlap_runs("warp")
+    monkeypatch.setenv(W.GRAPH_MODE_ENV, "auto")
+    assert not W.compiles_may_overlap_runs("warp")
+    monkeypatch.setenv(W.GRAPH_MODE_ENV, "none")
+    assert W.compiles_may_overlap_runs("warp")
+
+
 @needs_warp
 def test_warp_graph_mode_reaches_the_model(scene, monkeypatch):
     """`put_model`'s graph mode lands in the Warp model and the model steps (finite states); a

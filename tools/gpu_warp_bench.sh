@@ -4,20 +4,23 @@
 # warp-lang 1.18.0 (149 MB wheel) and the mujoco wheels (35 MB) do not fit one device call's 64 MiB
 # carry next to the tracked tree (~14 MB). They travel repacked as xz tarballs of the installed
 # packages (mujoco without its studio app, filament renderer and mjx test data: 7 MB; warp without
-# tests, examples and the CPU-only warp-clang.so: 79 MB, in parts of PART_MB, default 24: q0 .. q3),
+# tests, examples and the CPU-only warp-clang.so: 79 MB, in parts of PART_MB, default 20: q0 .. q3),
 # over consecutive calls while the machine is warm; `--stage` unpacks mujoco into /tmp/site and
-# copies each carried part to /tmp (the part size leaves room for a tracked tree of up to ~35 MB:
-# 18.5 MB on 2026-12-22; each call's carry plus the tree must stay under 64 MiB):
+# copies each carried part to /tmp (the part size leaves room for a tracked tree of up to ~40 MB:
+# 37.6 MB on 2026-12-23; each call's carry plus the tree must stay under 64 MiB = 67.1 MB; a
+# staging call costs ~5 s of device time on a warm machine, so more, smaller parts cost little):
 #   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 q2 q3 SHA256
 #   call 1, carry [.warp/mj.tar.xz, .warp/q0]:  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
 #   calls 2, 3, carry [.warp/q1], then [.warp/q2]:  bash tools/gpu_warp_bench.sh --stage && ...any GPU work...
-#   the last, carry [.warp/q3, .warp/SHA256, .warp/kcache.tar.xz]:
+#   call 4, carry [.warp/q3, .warp/SHA256]:  bash tools/gpu_warp_bench.sh --stage
+#   (the kernel cache, 23.5 MB on 2026-12-23, in a call of its own: carry [.warp/kcache.tar.xz])
+#   the last:
 #     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && [GRAPH_MODES="none warp_staged_ex"] [SUITE_TRIALS=50] bash tools/gpu_warp_bench.sh OUT 590 [BATCHES] [STEPS]
 #   or, for other Warp work in the last call (or later calls on the same warm machine):
 #     bash tools/gpu_warp_bench.sh --stage && bash tools/gpu_warp_bench.sh --unpack && export PYTHONPATH=/tmp/warpsite:/tmp/site:$PWD && ...
 # (a cold Warp kernel cache costs ~3 min of compile; the benchmark call leaves OUT/kcache.tar.xz
-# when it is under 40 MB, 12 MB on 2026-12-20: save it as .warp/kcache.tar.xz and carry it with
-# the last part, whose --stage unpacks it)
+# when it is under 40 MB, 12 MB on 2026-12-20: save it as .warp/kcache.tar.xz and carry it in a
+# staging call, whose --stage unpacks it)
 set -u
 untar() { python3 -c "import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2], filter='data')" "$1" "$2"; }
 if [ "${1:-}" = "--pack" ]; then
@@ -30,9 +33,9 @@ if [ "${1:-}" = "--pack" ]; then
     --exclude='mujoco/_render_filament*' -cf - . | xz -9e -T0) > .warp/mj.tar.xz || exit 1
   (cd "$W/warp" && tar --exclude=warp/tests --exclude=warp/examples --exclude='__pycache__' \
     --exclude=warp/bin/warp-clang.so -cf - warp warp_lang-*.dist-info | xz -9e -T0) > "$W/w.tar.xz" || exit 1
-  # parts of PART_MB (default 24) so that each call, with the tracked tree, stays under the 64 MiB
-  # carry limit: call 1 mj + q0 = 31 MB, the last q3 + SHA256 + kcache (12 MB) ~19 MB
-  rm -f .warp/q[0-9]; split -b "${PART_MB:-24}000000" -d -a 1 "$W/w.tar.xz" .warp/q || exit 1
+  # parts of PART_MB (default 20) so that each call, with the tracked tree, stays under the 64 MiB
+  # carry limit: call 1 mj + q0 = 27 MB, then q1, q2, q3 (20, 20, 19 MB)
+  rm -f .warp/q[0-9]; split -b "${PART_MB:-20}000000" -d -a 1 "$W/w.tar.xz" .warp/q || exit 1
   (cd "$W" && sha256sum w.tar.xz | cut -d' ' -f1) > .warp/SHA256; ls -l .warp; exit 0
 fi
 if [ "${1:-}" = "--stage" ]; then

@@ -122,6 +122,19 @@ def graph_mode(name: str | None = None):
     return getattr(wp.JaxCallableGraphMode, name.upper())
 
 
+def compiles_may_overlap_runs(impl: str) -> bool:
+    """Whether programs may compile in other threads while a chunk runs: not for Warp on a GPU
+    under a graph-capturing mode. Warp captures its CUDA graphs in the global capture mode, in
+    which any other thread's unsafe CUDA call fails, and XLA's GPU compiles (their autotuning)
+    make such calls: with the reproduction's compile-ahead on, the full preset on an H100
+    (2026-12-23) failed with CUDA_ERROR_STREAM_CAPTURE_UNSUPPORTED in its first wave, and, in a
+    resumed run, with "Warp CUDA error 1: invalid argument" in `wp_memcpy_h2d`; with it off,
+    the same run wrote 77 chunks in 20 min without an error. Needs no warp-lang."""
+    if impl != "warp" or jax.default_backend() == "cpu":
+        return True
+    return graph_mode_name() == "none"  # "auto" lets MJX choose, which captures on a GPU
+
+
 @contextlib.contextmanager
 def gc_paused(impl: str = "warp"):
     """Runs what it wraps (a Warp program's call and the wait for its results) with Python's

@@ -32,6 +32,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from mjx_cf.env import warp_backend
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.evaluate.runner import Evaluator, TrialBatch, make_trials, records
 from mjx_cf.guidance.cag import (
@@ -43,6 +44,7 @@ from mjx_cf.guidance.cag import (
     modality_mask,
     stack_params,
 )
+from mjx_cf.guidance.schedules import ScheduleParams
 from mjx_cf.policies import checkpoint as ckpt
 from mjx_cf.policies import model as model_lib
 from mjx_cf.policies import tokenizer
@@ -232,13 +234,17 @@ def single_branch_params(variant: str, params) -> dict:
     return {"policy": params, "modality": modality_mask(variant)}
 
 
-def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
+def guided_apply_for(
+    unit: Unit, flow_mode: str, schedule: str, schedule_params: ScheduleParams | None = None
+):
     """(guided_apply, params) of a unit: one fused call per control query.
 
     Two-branch variants all run as stacked parameter sets (branch 0 = the conditional policy,
-    branch 1 = the prior, or the same VLA for tf/dropout) vmapped with [instruction, null].
-    Single-branch variants all run as the VLA with the modality mask in its params
-    (``single_branch_params``).
+    branch 1 = the prior, or the same VLA for tf/dropout) vmapped with [instruction, null],
+    beside the schedule's parameters (`schedule_params`, default omega_start 1, not reversed):
+    params = {"branches": ..., "schedule": ScheduleParams}, traced, so another omega_start or
+    direction runs the same program. Single-branch variants all run as the VLA with the
+    modality mask in its params (``single_branch_params``); they take no guidance scale.
     """
     gd = unit.cond.graphdef
     two = unit.guidance in TWO_BRANCH_VARIANTS
@@ -261,10 +267,16 @@ def guided_apply_for(unit: Unit, flow_mode: str, schedule: str):
 
     guided = make_guided_apply(apply_fn, gcfg, encode_fn, velocity_fn)
     if two:
-        params = stack_params(unit.cond.params, (unit.uncond or unit.cond).params)
+        params = {
+            "branches": stack_params(unit.cond.params, (unit.uncond or unit.cond).params),
+            "schedule": schedule_params or ScheduleParams.create(),
+        }
 
         def rollout_apply(params, obs, tokens, rng, omega, progress, touched):
-            return guided(params, obs, tokens, rng, omega, progress=progress, touched=touched)
+            return guided(
+                params["branches"], obs, tokens, rng, omega, progress=progress, touched=touched,
+                schedule_params=params["schedule"],
+            )  # fmt: skip
 
         return rollout_apply, params
 
@@ -283,7 +295,17 @@ def chunk_shape(chunk_size: int, unit_trials: int, pad: bool = False) -> int:
 
 
 def _plan_work(
-    units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad
+    units,
+    pending,
+    chunk_size,
+    seed,
+    rollout_cfg,
+    flow_mode,
+    schedule,
+    evaluators,
+    impl,
+    pad,
+    schedule_params=None,
 ):
     """(work, to_compile) of ``run``: per unit with pending chunks (unit, chunks, evaluator,
     params, chunk shape); and (evaluator, params, shape) of the evaluators built here (added to
@@ -295,7 +317,7 @@ def _plan_work(
         ]
         if not todo:
             continue
-        apply, params = guided_apply_for(unit, flow_mode, schedule)
+        apply, params = guided_apply_for(unit, flow_mode, schedule, schedule_params)
         size = chunk_shape(chunk_size, len(unit.batch.task_index), pad)
         rcfg = rollout_cfg(unit.batch.max_steps)
         # everything the program depends on but its inputs (params, seed, trials, omega):
@@ -327,13 +349,24 @@ def new_evaluators(
     schedule: str = "constant",
     impl: str = "jax",
     pad: bool = False,
+    schedule_params: ScheduleParams | None = None,
 ) -> list[tuple]:
     """The evaluators ``run`` (same arguments) will need and `evaluators` lacks, built and added
     to it, uncompiled: [(evaluator, params, chunk shape)]. A caller may compile them ahead
     (``Evaluator.compile``, e.g. in a thread while other chunks run) and pass the same
     `evaluators` to ``run``, which then compiles nothing."""
     return _plan_work(
-        units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad
+        units,
+        pending,
+        chunk_size,
+        seed,
+        rollout_cfg,
+        flow_mode,
+        schedule,
+        evaluators,
+        impl,
+        pad,
+        schedule_params,
     )[1]
 
 
@@ -352,6 +385,7 @@ def run(
     impl: str = "jax",
     compiled: Callable[[], None] | None = None,
     pad: bool = False,
+    schedule_params: ScheduleParams | None = None,
 ) -> dict:
     """Runs the pending chunks of every unit; returns timing stats.
 
@@ -367,13 +401,24 @@ def run(
     compiles out). `impl` is the physics ("jax" or
     "warp", `Env`'s). A unit smaller than `chunk_size` runs one chunk of its own size, or,
     with `pad`, one chunk of `chunk_size` (padded: it shares the program of the bucket's larger
-    units, as the reproduction's chunk plans assume).
+    units, as the reproduction's chunk plans assume). `schedule_params` (a non-constant
+    `schedule`'s omega_start and direction) go into the two-branch programs' params, traced.
     """
     stats = {"trials": 0, "control_steps": 0, "seconds": 0.0, "compiles": 0, "reused": 0}
     stats["compile_seconds"] = 0.0
     evaluators = {} if evaluators is None else evaluators
     work, to_compile = _plan_work(
-        units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad
+        units,
+        pending,
+        chunk_size,
+        seed,
+        rollout_cfg,
+        flow_mode,
+        schedule,
+        evaluators,
+        impl,
+        pad,
+        schedule_params,
     )
     start = time.time()
     workers = compile_workers or min(8, os.cpu_count() or 1)
@@ -385,9 +430,12 @@ def run(
     stats["compiles"] = len(to_compile)
     stats["reused"] = len({id(w[2]) for w in work}) - len(to_compile)  # compiled by an earlier run
     try:  # compiles go on in the threads while the chunks of built programs run
-        if compiled is not None:  # the caller times its chunks: every compile is done before them
+        # every compile is done before the first chunk when the caller times its chunks, and
+        # for Warp on a GPU, whose graph captures fail beside a compile
+        if compiled is not None or not warp_backend.compiles_may_overlap_runs(impl):
             for f in building.values():
                 f.result()
+        if compiled is not None:
             compiled()
         for unit, todo, ev, params, size in work:
             if id(ev) in building:  # a chunk is written as soon as its program is built (a run cut

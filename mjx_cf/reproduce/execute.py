@@ -20,6 +20,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from mjx_cf.env import warp_backend
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.metrics.io import describe_device
@@ -184,8 +185,10 @@ def run_specs(
 
     # the next wave's programs compile in background threads while this wave's chunks run
     # (XLA compiles release the GIL; a GPU's chunks wait on the device), if that fits the
-    # deadline; MJX_CF_COMPILE_AHEAD=0 turns it off
+    # deadline, and not for Warp on a GPU (`warp_backend.compiles_may_overlap_runs`);
+    # MJX_CF_COMPILE_AHEAD=0 turns it off
     ahead_on = os.environ.get("MJX_CF_COMPILE_AHEAD", "1") != "0"
+    ahead_on = ahead_on and warp_backend.compiles_may_overlap_runs(impl)
     pool = ThreadPoolExecutor(max(1, min(COMPILE_WAVE, os.cpu_count() or 1)))
     ahead: list = [None]  # (evaluators, prefetch time, futures) of the next wave
 
