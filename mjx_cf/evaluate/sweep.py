@@ -295,18 +295,9 @@ def chunk_shape(chunk_size: int, unit_trials: int, pad: bool = False) -> int:
 
 
 def _plan_work(
-    units,
-    pending,
-    chunk_size,
-    seed,
-    rollout_cfg,
-    flow_mode,
-    schedule,
-    evaluators,
-    impl,
-    pad,
+    units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad,
     schedule_params=None,
-):
+):  # fmt: skip
     """(work, to_compile) of ``run``: per unit with pending chunks (unit, chunks, evaluator,
     params, chunk shape); and (evaluator, params, shape) of the evaluators built here (added to
     `evaluators`), which need compiling."""
@@ -356,18 +347,9 @@ def new_evaluators(
     (``Evaluator.compile``, e.g. in a thread while other chunks run) and pass the same
     `evaluators` to ``run``, which then compiles nothing."""
     return _plan_work(
-        units,
-        pending,
-        chunk_size,
-        seed,
-        rollout_cfg,
-        flow_mode,
-        schedule,
-        evaluators,
-        impl,
-        pad,
+        units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad,
         schedule_params,
-    )[1]
+    )[1]  # fmt: skip
 
 
 def run(
@@ -408,18 +390,9 @@ def run(
     stats["compile_seconds"] = 0.0
     evaluators = {} if evaluators is None else evaluators
     work, to_compile = _plan_work(
-        units,
-        pending,
-        chunk_size,
-        seed,
-        rollout_cfg,
-        flow_mode,
-        schedule,
-        evaluators,
-        impl,
-        pad,
+        units, pending, chunk_size, seed, rollout_cfg, flow_mode, schedule, evaluators, impl, pad,
         schedule_params,
-    )
+    )  # fmt: skip
     start = time.time()
     workers = compile_workers or min(8, os.cpu_count() or 1)
     pool = ThreadPoolExecutor(max(1, min(workers, len(to_compile))))
