@@ -1,6 +1,6 @@
 """CAG-VA on CF-Spatial at omega 2.5 guided throughout, only until the first contact (then
 omega = 1, the conditional policy alone), and only after it, against no guidance: L1 head,
-validation seed 101, 10 trials per task, paired on (task, trial seed) with exact McNemar tests.
+validation seed 101, 10 trials per task (the flow head at omega 3, under flow/), paired on (task, trial seed) with exact McNemar tests.
 (after_contact/ is the run of `--schedule after_first_contact --schedule-reverse` made before
 the sweep passed --schedule-reverse on: what ran is the schedule not reversed, guidance from the
 first contact on; its results.json still says schedule_reverse true.)
@@ -17,38 +17,45 @@ HERE = Path(__file__).parent
 FIELDS = ("faithful_grounding", "biased_grounding", "faithful_success", "biased_success")
 
 
-def arm(run: str, guidance: str) -> dict:
+def arm(run: Path, guidance: str) -> dict:
     with open(HERE / run / "trials.csv") as f:
         return {(r["task"], r["seed"]): r for r in csv.DictReader(f) if r["guidance"] == guidance}
 
 
-arms = {
-    "none": arm("const", "none"),
-    "va omega 2.5, throughout": arm("const", "va"),
-    "va omega 2.5, until the first contact": arm("until_contact", "va"),
-    "va omega 2.5, from the first contact on": arm("after_contact", "va"),
-}
-base = arms["none"]
-for name, trials in arms.items():
-    print(f"{name} ({len(trials)} trials)")
+def report(head: str, root: Path, omega: str, after_contact: bool) -> None:
+    arms = {
+        "none": arm(root / "const", "none"),
+        f"va omega {omega}, throughout": arm(root / "const", "va"),
+        f"va omega {omega}, until the first contact": arm(root / "until_contact", "va"),
+    }
+    if after_contact:
+        arms[f"va omega {omega}, from the first contact on"] = arm(root / "after_contact", "va")
+    base = arms["none"]
+    print(f"=== {head} head")
+    for name, trials in arms.items():
+        print(f"{name} ({len(trials)} trials)")
+        for f in FIELDS:
+            ks = [t[f] == "true" for t in trials.values()]
+            p = wilson(sum(ks), len(ks))
+            line = f"  {f:20} {100 * p.p:5.1f}% [{100 * p.lo:4.1f}, {100 * p.hi:4.1f}]"
+            if name != "none":
+                keys = sorted(trials)
+                t = paired_mcnemar(
+                    [base[k][f] == "true" for k in keys], [trials[k][f] == "true" for k in keys]
+                )
+                line += f"  vs none: {t}"
+            print(line)
+        grounded = [t for t in trials.values() if t["faithful_grounding"] == "true"]
+        done = sum(t["faithful_success"] == "true" for t in grounded)
+        print(f"  faithful success of the grounded trials: {done} / {len(grounded)}")
+    keys = sorted(base)
+    a = arms[f"va omega {omega}, throughout"]
+    b = arms[f"va omega {omega}, until the first contact"]
+    print("until the first contact vs throughout (paired):")
     for f in FIELDS:
-        ks = [t[f] == "true" for t in trials.values()]
-        p = wilson(sum(ks), len(ks))
-        line = f"  {f:20} {100 * p.p:5.1f}% [{100 * p.lo:4.1f}, {100 * p.hi:4.1f}]"
-        if name != "none":
-            keys = sorted(trials)
-            t = paired_mcnemar(
-                [base[k][f] == "true" for k in keys], [trials[k][f] == "true" for k in keys]
-            )
-            line += f"  vs none: {t}"
-        print(line)
-    grounded = [t for t in trials.values() if t["faithful_grounding"] == "true"]
-    done = sum(t["faithful_success"] == "true" for t in grounded)
-    print(f"  faithful success of the grounded trials: {done} / {len(grounded)}")
-keys = sorted(base)
-a, b = arms["va omega 2.5, throughout"], arms["va omega 2.5, until the first contact"]
-print("until the first contact vs throughout (paired):")
-for f in FIELDS:
-    print(
-        f"  {f:20} {paired_mcnemar([a[k][f] == 'true' for k in keys], [b[k][f] == 'true' for k in keys])}"
-    )
+        t = paired_mcnemar([a[k][f] == "true" for k in keys], [b[k][f] == "true" for k in keys])
+        print(f"  {f:20} {t}")
+
+
+report("l1", Path("."), "2.5", after_contact=True)
+report("flow", Path("flow"), "3", after_contact=False)
