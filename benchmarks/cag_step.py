@@ -109,10 +109,17 @@ def make_two_call_apply(single_apply):
 
 
 def build_policies(batch, heads, variants, flow_mode):
-    """[(name, head, apply, params)] for every requested (variant, head); `env` once."""
-    out = []
+    """([(name, head, apply, params)] for every requested (variant, head), `env` once; the
+    instructions at the policies' token length, i32[num_tasks, max_tokens]).
+
+    Raises:
+        ValueError: the heads' policies read instructions of different lengths (one rollout
+            program holds every branch, so they share one token array).
+    """
+    out, lengths = [], {}
     for head in heads:
         vla, _ = policies_for(head, "none", None, None)
+        lengths[head] = vla.config.max_tokens
         _, prior = policies_for(head, "va", None, None)
         horizon = vla.config.horizon
         single, p_vla = guided_apply_for(
@@ -144,7 +151,12 @@ def build_policies(batch, heads, variants, flow_mode):
             return jnp.broadcast_to(const, (tokens.shape[0], horizon, 7))
 
         out.insert(0, ("env", "-", env_only, ()))
-    return out
+    if len(set(lengths.values())) > 1:
+        raise ValueError(
+            f"the heads' policies read instructions of different lengths (max_tokens {lengths}); "
+            "benchmark them in separate runs (--heads one at a time)"
+        )
+    return out, batch.tokens_for(vla.config)
 
 
 def fixed_actions(apply):
@@ -244,17 +256,17 @@ def main(argv=None) -> int:
     tasks = get_suite(args.suite)
     n_tasks = len(tasks)
     batch = make_trials(tasks, math.ceil(max(batches) / n_tasks), [args.omega])[0]
-    policies = build_policies(batch, heads, variants, args.flow_mode)
+    policies, tokens = build_policies(batch, heads, variants, args.flow_mode)
     switch_apply, branch_params = make_switch_apply(policies, args.actions)
     cfg = RolloutConfig(max_steps=args.steps, wait_steps=0, replan=args.replan)
-    ev = Evaluator(batch, cfg, switch_apply, seed=0)
+    ev = Evaluator(batch, cfg, switch_apply, seed=0, tokens=tokens)
     rep["bucket"] = batch.scene.key.name
     rep["branches"] = [f"{p[0]}/{p[1]}" for p in policies]
     print(
         f"# cag_step: {args.suite} bucket {batch.scene.key.name}, device {rep['device']}, "
         f"{args.steps} control steps per call, policy every {args.replan}, omega {args.omega}"
     )
-    tokens = np.asarray(batch.tokens)
+    tokens = np.asarray(tokens)
     rows = []
     # compile every program first (the rollout program per batch, the policy-only programs),
     # on --compile-threads threads: XLA compiles release the GIL, tracing does not

@@ -97,6 +97,7 @@ def main(argv=None) -> int:
     apply, params = guided_apply_for(
         Unit(args.head, args.guidance, batch, cond, uncond, 0, 1), "final", "constant"
     )
+    tokens = batch.tokens_for(cond.config)  # the instructions at the policy's token length
     max_steps = args.max_steps or batch.max_steps
     cfg = RolloutConfig(max_steps=max_steps, wait_steps=args.wait_steps, replan=args.replan)
     n = len(batch.task_index)
@@ -126,7 +127,7 @@ def main(argv=None) -> int:
 
     if "vmap" in modes or "loop" in modes:
         counter = B.TraceCounter(apply)
-        ev = Evaluator(batch, cfg, counter, seed=args.seed)
+        ev = Evaluator(batch, cfg, counter, seed=args.seed, tokens=tokens)
         jobs, names = [], []
         if "vmap" in modes:
             jobs.append(lambda: B.precompile_evaluator(ev, params, n))
@@ -200,7 +201,9 @@ def main(argv=None) -> int:
             for w in omegas[:k]:
                 rows = np.flatnonzero(batch.omega == np.float32(w))
                 counter_w = B.TraceCounter(apply)
-                ev_w = Evaluator(_subset(batch, rows), cfg, counter_w, seed=args.seed)
+                ev_w = Evaluator(
+                    _subset(batch, rows), cfg, counter_w, seed=args.seed, tokens=tokens
+                )
                 c_s, _ = B.precompile_evaluator(ev_w, params, len(rows))
                 t0 = time.perf_counter()
                 ev_w.run_chunk(params, np.arange(len(rows)), len(rows))

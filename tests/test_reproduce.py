@@ -249,11 +249,10 @@ def _relabel(recs, **fields):
     return [{**r, **fields} for r in recs]
 
 
-def test_report_stage_on_scripted_expert_records(expert_records, tmp_path):
-    """Analysis, claims and report end to end on real trial records: no guidance = the
-    language-blind expert, every CAG variant = the faithful expert (a perfect correction)."""
+def _scripted_records(expert_records, omega):
+    """(evaluation, validation) records: no guidance = the language-blind expert, every CAG
+    variant at ``omega`` = the faithful expert (a perfect correction), omega 3 = blind again."""
     blind, expert = expert_records["blind"], expert_records["expert"]
-    cf = ("libero_cf_spatial",)
     # the blind expert executes each layout's training task: in-domain success by definition
     train = _relabel(blind, suite="libero_spatial")
     for r in train:
@@ -262,13 +261,22 @@ def test_report_stage_on_scripted_expert_records(expert_records, tmp_path):
     recs += _relabel(train, guidance="none") + _relabel(train, guidance="vision_only")
     recs += _relabel(train, guidance="language_only", faithful_success=False)
     for g in ("tf", "dropout", "va_lora", "va"):
-        recs += _relabel(expert, guidance=g, omega=1.5)
-    recs += _relabel(expert, guidance="va", omega=3.0) + _relabel(train, guidance="va", omega=1.5)
+        recs += _relabel(expert, guidance=g, omega=omega)
+    recs += _relabel(expert, guidance="va", omega=3.0) + _relabel(train, guidance="va", omega=omega)
+    recs += _relabel(train, guidance="tf", omega=omega)
     val = [
         {**r, "guidance": "va", "omega": w, "seed": r["seed"] + VAL_TRIAL_OFFSET}
-        for w, src in ((1.5, expert), (3.0, blind))
+        for w, src in ((omega, expert), (3.0, blind))
         for r in src
     ]
+    return recs, val
+
+
+def test_report_stage_on_scripted_expert_records(expert_records, tmp_path):
+    """Analysis, claims and report end to end on real trial records: no guidance = the
+    language-blind expert, every CAG variant = the faithful expert (a perfect correction)."""
+    cf = ("libero_cf_spatial",)
+    recs, val = _scripted_records(expert_records, 1.5)
     omega, cands = tuning.select_omega(val, ["l1"], cf)
     assert omega == {"l1": 1.5}
     m = analysis.Measured(PRESETS["tiny"], tuple(recs), tuple(val), omega, cands)
@@ -282,6 +290,30 @@ def test_report_stage_on_scripted_expert_records(expert_records, tmp_path):
     assert verdicts["III.8"] == claims.REPRODUCED  # ... and lowers biased grounding
     assert verdicts["I.2"] == claims.REPRODUCED  # L only collapses in-domain success
     assert verdicts["F2.1"] == claims.REPRODUCED  # training instruction: the training object
+    assert claims.NOT_TESTED not in verdicts.values()
+
+
+def test_claims_between_rows_that_are_one_policy_at_omega_1_are_not_tested(expert_records):
+    """At a selected omega of 1 every CAG row is the VLA's conditional pass: claims comparing
+    them with no guidance (or with each other) are "not tested", whatever the records say, so a
+    "keeps in-domain success" check cannot pass by construction; the rest are still decided."""
+    cf = ("libero_cf_spatial",)
+    recs, val = _scripted_records(expert_records, 1.0)
+    omega, cands = tuning.select_omega(val, ["l1"], cf)
+    assert omega == {"l1": 1.0}
+    m = analysis.Measured(PRESETS["tiny"], tuple(recs), tuple(val), omega, cands)
+    verdicts = {v.claim_id: v for v in claims.evaluate_claims(m)}
+    one_policy = [f"III.{k}" for k in range(3, 12)] + [f"IV.{k}" for k in range(1, 6)]
+    one_policy += [f"P.{i + 1}" for i in range(len(PRESETS["tiny"].in_domain_guidance))]
+    one_policy += ["VIII.1"]
+    for cid in one_policy:
+        assert verdicts[cid].verdict == claims.NOT_TESTED, verdicts[cid]
+        assert claims.NOT_TESTED_RULE in verdicts[cid].ours
+    assert verdicts["III.1"].verdict == claims.REPRODUCED  # no guidance vs itself: decided
+    assert verdicts["IV.6"].verdict == claims.REVERSED  # R2 is another checkpoint: decided
+    assert verdicts["F4.1"].verdict == claims.REPRODUCED  # omega 3 vs none: decided
+    text = claims.tally_text(claims.tally(list(verdicts.values())))
+    assert text.endswith(f"{len(one_policy)} not tested"), text
 
 
 # ------------------------------------------------------------------ rules and transcription

@@ -11,8 +11,8 @@
 # each program once: nothing is lost to restarts. Without WAIT_S each call runs
 # `reproduce --resume --max-minutes MINUTES` (default 8.5) in the foreground.
 # The run lives in /tmp/repro_full while the machine stays warm. On a fresh machine it continues
-# from REPRO_FROM (default .repro/$PRESET.tar.gz, git-ignored: carry it; a committed partial run,
-# e.g. docs/results/reproduce_full_h100_2026-12-23/full_partial.tar.gz, travels with the tree).
+# from REPRO_FROM (default .repro/$PRESET.tar.gz, git-ignored: carry it, or commit a partial run
+# under docs/results/ for a later session, as session 31 did; it travels with the tree).
 # Every call leaves OUT/full.tar.gz (the run without its JAX compile cache; in 15-MB parts past
 # 15 MB: cat full.tar.gz.part* > full.tar.gz): save it as .repro/$PRESET.tar.gz for the next call or session, and OUT/REPRODUCTION.md
 # when the report exists.
@@ -24,7 +24,8 @@
 # run (H200, 2026-12-21, the plan before: 460 chunks of 50-250 trials) did 184 chunks in 3
 # commands: benchmarks/results/reproduce_full_chunks_warp_h200_2026-12-21.txt. The second
 # (H100, 2026-12-23, this plan, detached): 77 of phase 1's 114 chunks in 19.5 min
-# (docs/results/reproduce_full_h100_2026-12-23/).
+# (docs/results/reproduce_full_h100_2026-12-23/); the same day on an H200 the other 103 in
+# 18.6 min with Warp's kernel cache carried: the report is docs/results/reproduce_full_2026-12-23/.
 # Programs do not compile ahead beside a running chunk for Warp on a GPU
 # (`warp_backend.compiles_may_overlap_runs`: the first call of 2026-12-23 failed that way).
 # When the run has stopped (or with KCACHE=1) two caches come back for the next fresh machine,

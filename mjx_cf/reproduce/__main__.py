@@ -96,10 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "\n".join(f"{v.verdict:>14s}  {v.claim_id:7s} [{v.head}] {v.statement}" for v in w.verdicts)
     )
-    print(
-        f"\n{t['reproduced']} reproduced, {t['not reproduced']} not reproduced, {t['reversed']} "
-        f"reversed; {outcome.wall_s:.0f} s; report: {w.markdown}"
-    )
+    print(f"\n{claims.tally_text(t)}; {outcome.wall_s:.0f} s; report: {w.markdown}")
     return 0
 
 

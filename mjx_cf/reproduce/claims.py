@@ -1,7 +1,7 @@
 """Claims stage: each of the paper's claims, decided from our measured numbers by a stated rule.
 
-Verdicts are ``reproduced``, ``not reproduced`` or ``reversed``; nothing is hard-coded, every
-verdict is a function of the trial records. Three rules, at ``ALPHA = 0.05``:
+Verdicts are ``reproduced``, ``not reproduced``, ``reversed`` or ``not tested``; nothing is
+hard-coded, every verdict is a function of the trial records. Three rules, at ``ALPHA = 0.05``:
 
 * ``paired`` (a change between two conditions on the same trials): exact two-sided McNemar
   (``metrics.stats.paired_mcnemar``) on the pairs both conditions share. Reproduced: the change
@@ -13,6 +13,14 @@ verdict is a function of the trial records. Three rules, at ``ALPHA = 0.05``:
   it does not, and the Wilson 95% upper bound of the net share of trials lost (baseline-only
   successes minus treatment-only successes, over the pairs) is below NO_LOSS_MARGIN; otherwise
   not reproduced (too few trials to exclude a loss).
+
+``not tested``: a claim that compares two rows which, at the head's validation-selected omega,
+are one policy. At omega 1 guidance is ``a_uncond + 1 * (a_cond - a_uncond) = a_cond``: CAG-TF,
+CAG-VA (full or LoRA prior) and no guidance all run the VLA's conditional pass, and differ only
+by floating-point rounding (which a contact-rich rollout amplifies into a few flipped trials).
+Such a claim cannot show an effect, nor pass by one: a "keeps in-domain success" check would pass
+by construction. Its numbers stay in the line; R2 (the dropout-trained VLA) is another policy and
+stays testable.
 """
 
 from __future__ import annotations
@@ -29,7 +37,10 @@ from mjx_cf.reproduce.analysis import FOCUSED, Measured, fig2a_pooled, paired, r
 ALPHA = 0.05
 NO_LOSS_MARGIN = 0.10
 REPRODUCED, NOT_REPRODUCED, REVERSED = "reproduced", "not reproduced", "reversed"
-VERDICTS = (REPRODUCED, NOT_REPRODUCED, REVERSED)
+NOT_TESTED = "not tested"
+VERDICTS = (REPRODUCED, NOT_REPRODUCED, REVERSED, NOT_TESTED)
+# the rows that are the VLA's conditional pass at omega 1 (R2, "dropout", is another checkpoint)
+SAME_POLICY_AT_OMEGA_1 = frozenset({"none", "tf", "va", "va_lora"})
 
 RULES = {
     "paired": (
@@ -46,6 +57,10 @@ RULES = {
         "reproduced"
     ),
 }
+NOT_TESTED_RULE = (
+    "the validation-selected omega is 1, where every CAG row is the unguided policy "
+    "(a = a_cond): the two rows differ only by floating-point rounding"
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +93,20 @@ class Verdict:
             f"**{self.verdict}** — {self.claim_id} [{self.head}] {self.statement} "
             f"Ours: {self.ours}. Paper: {self.paper}. ({self.source}; rule: {self.rule})"
         )
+
+
+def untestable(m: Measured, head: str, *guidances: str) -> bool:
+    """Whether rows of ``guidances`` at the head's selected omega are all one policy."""
+    return math.isclose(m.omega_star[head], 1.0) and set(guidances) <= SAME_POLICY_AT_OMEGA_1
+
+
+def _unless_one_policy(m: Measured, head: str, v: Verdict, *guidances: str) -> Verdict:
+    """``v``, or ``v`` marked ``not tested`` when its rows are one policy (``untestable``)."""
+    if not untestable(m, head, *guidances):
+        return v
+    return dataclasses.replace(
+        v, verdict=NOT_TESTED, ours=f"{v.ours}; not tested: {NOT_TESTED_RULE}"
+    )
 
 
 def decide_paired(test: McNemar, direction: int) -> str:
@@ -214,14 +243,16 @@ def tab3_claims(m: Measured, head: str) -> list[Verdict]:
             metric = field.split("_")[1]
             side = 0 if field.startswith("faithful") else 1
             ref = f"{label} avg {_paper3(model, metric, 'none', side):.1f}% -> {_paper3(model, metric, g, side):.1f}%"
-            out.append(_paired_claim(f"III.{k}", head, src, f"{name} {wording} over no guidance.", ref,
-                                     none, treat, field, direction, names=("none", g)))  # fmt: skip
+            v = _paired_claim(f"III.{k}", head, src, f"{name} {wording} over no guidance.", ref,
+                              none, treat, field, direction, names=("none", g))  # fmt: skip
+            out.append(_unless_one_policy(m, head, v, "none", g))
             k += 1
-    out.append(_paired_claim(
+    v = _paired_claim(
         f"III.{k}", head, src, "CAG-VA grounds the instruction more often than CAG-TF.",
         f"{label} avg TF {_paper3(model, 'grounding', 'tf', 0):.1f}% vs VA {_paper3(model, 'grounding', 'va', 0):.1f}%",
         m.cf_pooled(head, "tf", cf), m.cf_pooled(head, "va", cf), "faithful_grounding", +1, names=("tf", "va"),
-    ))  # fmt: skip
+    )  # fmt: skip
+    out.append(_unless_one_policy(m, head, v, "tf", "va"))
     return out
 
 
@@ -249,18 +280,24 @@ def tab4_claims(m: Measured, head: str) -> list[Verdict]:
         ("IV.7", "R2 (dropout) degrades toward the vision prior: biased grounding above R1.", "grounding", "none", "dropout", "biased_grounding", +1, 1),
     ]  # fmt: skip
     return [
-        _paired_claim(
-            cid,
+        _unless_one_policy(
+            m,
             head,
-            src,
-            text,
-            ref(metric, a, b, side),
-            r[a],
-            r[b],
-            field,
-            d,
-            names=(paper.TAB4_ROWS[a], paper.TAB4_ROWS[b]),
-        )  # fmt: skip
+            _paired_claim(
+                cid,
+                head,
+                src,
+                text,
+                ref(metric, a, b, side),
+                r[a],
+                r[b],
+                field,
+                d,
+                names=(paper.TAB4_ROWS[a], paper.TAB4_ROWS[b]),
+            ),
+            a,
+            b,
+        )
         for cid, text, metric, a, b, field, d, side in specs
     ]
 
@@ -321,9 +358,9 @@ def preservation_claims(m: Measured, head: str) -> list[Verdict]:
         test = paired(base, treat, "faithful_success")
         ours = (f"in-domain success none {_pp(rate(base, 'faithful_success'))} -> {g} "
                 f"{_pp(rate(treat, 'faithful_success'))}, paired {test.format()}")  # fmt: skip
-        out.append(Verdict(f"P.{i + 1}", head, "Sec. VI-C summary", f"CAG-{g.upper()} keeps in-domain success.",
-                           "real world: no loss on the training tasks", ours, "no_loss",
-                           decide_no_loss(test)))  # fmt: skip
+        v = Verdict(f"P.{i + 1}", head, "Sec. VI-C summary", f"CAG-{g.upper()} keeps in-domain success.",
+                    "real world: no loss on the training tasks", ours, "no_loss", decide_no_loss(test))  # fmt: skip
+        out.append(_unless_one_policy(m, head, v, "none", g))
     return out
 
 
@@ -332,12 +369,13 @@ def breakdown_claims(m: Measured, head: str) -> list[Verdict]:
     pick = lambda g: [r for r in m.recs(head, g, "libero_cf_spatial") if r["layout"] in scenes]  # noqa: E731
     base, treat = pick("none"), pick("va")
     wrong = lambda r: {**r, "wrong_object": r["first_touched"] >= 0 and not r["faithful_grounding"]}  # noqa: E731
-    return [_paired_claim(
+    v = _paired_claim(
         "VIII.1", head, "Tab. VIII, Sec. VI-C",
         "CAG moves attempts off non-instructed objects (counterfactual failures) in the breakdown scenes.",
         "real world: counterfactual attempts vanish with CAG", [wrong(r) for r in base],
         [wrong(r) for r in treat], "wrong_object", -1, names=("none", "va"),
-    )]  # fmt: skip
+    )  # fmt: skip
+    return [_unless_one_policy(m, head, v, "none", "va")]
 
 
 CLAIM_GROUPS: Mapping[str, Callable[[Measured, str], list[Verdict]]] = {
@@ -360,6 +398,12 @@ def evaluate_claims(m: Measured) -> list[Verdict]:
 def tally(verdicts: Sequence[Verdict]) -> dict[str, int]:
     """Count per verdict."""
     return {v: sum(x.verdict == v for x in verdicts) for v in VERDICTS}
+
+
+def tally_text(t: Mapping[str, int]) -> str:
+    """'37 reproduced, 8 not reproduced, 3 reversed, 14 not tested' (zero counts of the last left out)."""
+    parts = [f"{t[v]} {v}" for v in VERDICTS if v != NOT_TESTED or t.get(v)]
+    return ", ".join(parts)
 
 
 def as_json(verdicts: Sequence[Verdict]) -> list[dict[str, Any]]:

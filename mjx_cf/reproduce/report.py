@@ -84,7 +84,14 @@ def sections(m: analysis.Measured, figs: Mapping[str, list[Path]]) -> list[Secti
             "Guidance scale selected on the validation trials",
             (("omega_selection", "repro", analysis.validation_table(m)),),
             tuple(figs["fig4_validation"]),
-            f"Selected: {w}. Rule: {tuning.RULE}. The evaluation trials never enter the choice.",
+            f"Selected: {w}. Rule: {tuning.RULE}. The evaluation trials never enter the choice."
+            + "".join(
+                f" For {h}, ω = 1 won: at ω = 1 CAG is the unguided policy (a = a_cond), so its "
+                "guided rows below are no guidance up to floating-point rounding and the claims "
+                "that compare them are *not tested*; Fig. 4 shows its guidance at every grid ω."
+                for h in m.preset.heads
+                if claims.untestable(m, h, "none", "va")
+            ),
         ),
         Section(
             "Tab. I — vision shortcuts on in-domain tasks",
@@ -152,6 +159,14 @@ def _deviations(m: analysis.Measured) -> list[str]:
     return out
 
 
+def _chunk_devices(meta: Mapping[str, Any]) -> str:
+    """', the trials ran on ...' when the chunks name devices other than this command's."""
+    seen = list(meta.get("devices", []))
+    if not seen or seen == [meta["device"]]:
+        return ""
+    return f" (this command); the trials ran on: {', '.join(seen)}"
+
+
 def markdown(
     m: analysis.Measured,
     secs: Sequence[Section],
@@ -165,7 +180,9 @@ def markdown(
     lines = [
         f"# Reproducing the paper's findings with mjx_cf (preset `{p.name}`)",
         "",
-        f"Checkpoints: {meta['checkpoints']}. Device: {meta['device']}. "
+        f"Checkpoints: {meta['checkpoints']}. Device: {meta['device']}"
+        + _chunk_devices(meta)
+        + ". "
         f"{len(m.records)} evaluation trials + {len(m.validation)} validation trials "
         f"({m.num_invalid} invalid, left out); wall time of the last command "
         f"{meta['wall_s']:.0f} s. Command: `{meta['command']}`.",
@@ -182,10 +199,9 @@ def markdown(
         "",
         "## Verdicts",
         "",
-        f"{t['reproduced']} reproduced, {t['not reproduced']} not reproduced, "
-        f"{t['reversed']} reversed (of {len(verdicts)} claim checks). Rules: "
+        f"{claims.tally_text(t)} (of {len(verdicts)} claim checks). Rules: "
         + "; ".join(f"*{k}*: {v}" for k, v in claims.RULES.items())
-        + ".",
+        + f"; *{claims.NOT_TESTED}*: {claims.NOT_TESTED_RULE}.",
         "",
     ]
     lines += [f"- {v.line()}" for v in verdicts]

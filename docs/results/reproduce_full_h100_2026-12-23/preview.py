@@ -7,6 +7,11 @@ suites' faithful / biased rates).
 Not the report: REPRODUCTION.md comes when the run finishes (phase 2, TF, Tab. I-IV).
 
     python docs/results/reproduce_full_h100_2026-12-23/preview.py > preview.txt
+
+It reads full_partial.tar.gz beside it, which has left the tree (the finished run is in
+../reproduce_full_2026-12-23/); restore it first:
+    git show 7f69f24:docs/results/reproduce_full_h100_2026-12-23/full_partial.tar.gz \
+        > docs/results/reproduce_full_h100_2026-12-23/full_partial.tar.gz
 """
 
 import json
@@ -20,7 +25,12 @@ FIELDS = ("faithful_grounding", "biased_grounding", "faithful_success", "biased_
 
 
 def records(sweep: str) -> list[dict]:
-    with tarfile.open(HERE / "full_partial.tar.gz") as tar:
+    path = HERE / "full_partial.tar.gz"
+    if not path.exists():
+        raise SystemExit(
+            f"{path} is not here: restore it from git history (see this file's docstring)"
+        )
+    with tarfile.open(path) as tar:
         return [
             r
             for m in tar.getmembers()
