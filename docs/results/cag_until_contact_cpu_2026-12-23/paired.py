@@ -1,6 +1,10 @@
 """CAG-VA on CF-Spatial at omega 2.5 guided throughout, only until the first contact (then
 omega = 1, the conditional policy alone), and only after it, against no guidance: L1 head,
 validation seed 101, 10 trials per task (the flow head at omega 3, under flow/), paired on (task, trial seed) with exact McNemar tests.
+Then the flow head's two ways of mixing the branches, at omega 1.5 and 3: the final action chunks
+(`--flow-mode final`, the original code's and the sweep's default: flow/const, flow/final_w1.5)
+or the velocities at every Euler step (`--flow-mode velocity`: flow/velocity_w1.5,
+flow/velocity_w3).
 (after_contact/ is the run of `--schedule after_first_contact --schedule-reverse` made before
 the sweep passed --schedule-reverse on: what ran is the schedule not reversed, guidance from the
 first contact on; its results.json still says schedule_reverse true.)
@@ -59,3 +63,39 @@ def report(head: str, root: Path, omega: str, after_contact: bool) -> None:
 
 report("l1", Path("."), "2.5", after_contact=True)
 report("flow", Path("flow"), "3", after_contact=False)
+
+
+def rates(trials: dict, base: dict) -> str:
+    keys = sorted(base)
+    cells = []
+    for f in FIELDS:
+        t = paired_mcnemar(
+            [base[k][f] == "true" for k in keys], [trials[k][f] == "true" for k in keys]
+        )
+        k = sum(trials[key][f] == "true" for key in keys)
+        cells.append(f"{100 * k / len(keys):5.1f}% ({100 * t.delta:+5.1f} pp, p={t.p_value:.2g})")
+    return " | ".join(cells)
+
+
+def mixing(root: Path) -> None:
+    """The flow head's final-chunk vs per-step velocity mixing against no guidance, per omega."""
+    base = arm(root / "const", "none")
+    arms = {
+        "final, omega 1.5": arm(root / "final_w1.5", "va"),
+        "velocity, omega 1.5": arm(root / "velocity_w1.5", "va"),
+        "final, omega 3": arm(root / "const", "va"),
+        "velocity, omega 3": arm(root / "velocity_w3", "va"),
+    }
+    print("=== flow head, CAG-VA: final-chunk vs velocity mixing (vs none, paired)")
+    print(f"{'arm':22} " + " | ".join(f"{f:29}" for f in FIELDS))
+    print(f"{'none':22} " + " | ".join(
+        f"{100 * sum(t[f] == 'true' for t in base.values()) / len(base):5.1f}%{'':23}" for f in FIELDS
+    ))  # fmt: skip
+    for name, trials in arms.items():
+        print(f"{name:22} {rates(trials, base)}")
+    for w in ("1.5", "3"):
+        a, b = arms[f"final, omega {w}"], arms[f"velocity, omega {w}"]
+        print(f"velocity vs final at omega {w}: {rates(b, a)}")
+
+
+mixing(Path("flow"))
