@@ -532,3 +532,13 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
     written.clear()
     stats = execute.run_specs(three, [store] * 3, preset, deadline=now[0] + 2.0)
     assert stats.complete and written == [0, 0, 0]
+
+
+def test_the_report_header_names_the_devices_the_trials_ran_on():
+    """A run finished on another machine (or re-reported on a CPU) says where its trials ran."""
+    gpus = ["1 x NVIDIA H100 80GB HBM3 (gpu)", "1 x NVIDIA H200 (gpu)"]
+    assert report._chunk_devices({"device": "1 x cpu (cpu)", "devices": gpus}) == (
+        " (this command); the trials ran on: " + ", ".join(gpus)
+    )
+    assert report._chunk_devices({"device": gpus[1], "devices": gpus[1:]}) == ""
+    assert report._chunk_devices({"device": gpus[1], "devices": []}) == ""

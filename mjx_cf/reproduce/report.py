@@ -160,7 +160,7 @@ def _deviations(m: analysis.Measured) -> list[str]:
 
 
 def _chunk_devices(meta: Mapping[str, Any]) -> str:
-    """', the trials ran on ...' when the chunks name devices other than this command's."""
+    """' (this command); the trials ran on: ...' when the chunks name other devices."""
     seen = list(meta.get("devices", []))
     if not seen or seen == [meta["device"]]:
         return ""
