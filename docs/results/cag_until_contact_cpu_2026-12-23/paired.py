@@ -77,25 +77,39 @@ def rates(trials: dict, base: dict) -> str:
     return " | ".join(cells)
 
 
-def mixing(root: Path) -> None:
+def mixing(title: str, base: dict, arms: dict, omegas: tuple[str, ...]) -> None:
     """The flow head's final-chunk vs per-step velocity mixing against no guidance, per omega."""
-    base = arm(root / "const", "none")
-    arms = {
-        "final, omega 1.5": arm(root / "final_w1.5", "va"),
-        "velocity, omega 1.5": arm(root / "velocity_w1.5", "va"),
-        "final, omega 3": arm(root / "const", "va"),
-        "velocity, omega 3": arm(root / "velocity_w3", "va"),
-    }
-    print("=== flow head, CAG-VA: final-chunk vs velocity mixing (vs none, paired)")
+    print(f"=== {title}: final-chunk vs velocity mixing (vs none, paired)")
     print(f"{'arm':22} " + " | ".join(f"{f:29}" for f in FIELDS))
     print(f"{'none':22} " + " | ".join(
         f"{100 * sum(t[f] == 'true' for t in base.values()) / len(base):5.1f}%{'':23}" for f in FIELDS
     ))  # fmt: skip
     for name, trials in arms.items():
         print(f"{name:22} {rates(trials, base)}")
-    for w in ("1.5", "3"):
+    for w in omegas:
         a, b = arms[f"final, omega {w}"], arms[f"velocity, omega {w}"]
         print(f"velocity vs final at omega {w}: {rates(b, a)}")
 
 
-mixing(Path("flow"))
+flow = Path("flow")
+mixing(
+    "flow head, CAG-VA, validation seed 101",
+    arm(flow / "const", "none"),
+    {
+        "final, omega 1.5": arm(flow / "final_w1.5", "va"),
+        "velocity, omega 1.5": arm(flow / "velocity_w1.5", "va"),
+        "final, omega 3": arm(flow / "const", "va"),
+        "velocity, omega 3": arm(flow / "velocity_w3", "va"),
+    },
+    ("1.5", "3"),
+)
+seed7 = flow / "seed7"  # the held-out check of the setting chosen on seed 101
+mixing(
+    "flow head, CAG-VA, seed 7 (the evaluation seed; JAX physics on this CPU)",
+    arm(seed7 / "velocity_w3", "none"),
+    {
+        "final, omega 3": arm(seed7 / "final_w3", "va"),
+        "velocity, omega 3": arm(seed7 / "velocity_w3", "va"),
+    },
+    ("3",),
+)
