@@ -41,7 +41,7 @@ def test_cag_step_runs_end_to_end(tmp_path):
     assert report["complete"]
     variants = report["batches"][0]["variants"]
     assert set(variants) == {"env/-", "vla/l1", "cag_va/l1"}
-    assert all(v["control_steps_per_s"] > 0 for v in variants.values())
+    assert report["batches"][0]["recompiled_at_call"] == 0  # one program for every branch
 
 
 @pytest.mark.slow

@@ -30,6 +30,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from mjx_cf.guidance.cag import PRIOR_VARIANTS, SAME_PARAMS_VARIANTS
 from mjx_cf.metrics.stats import McNemar, paired_mcnemar, wilson
 from mjx_cf.reproduce import paper
 from mjx_cf.reproduce.analysis import FOCUSED, Measured, fig2a_pooled, paired, rate
@@ -39,8 +40,10 @@ NO_LOSS_MARGIN = 0.10
 REPRODUCED, NOT_REPRODUCED, REVERSED = "reproduced", "not reproduced", "reversed"
 NOT_TESTED = "not tested"
 VERDICTS = (REPRODUCED, NOT_REPRODUCED, REVERSED, NOT_TESTED)
-# the rows that are the VLA's conditional pass at omega 1 (R2, "dropout", is another checkpoint)
-SAME_POLICY_AT_OMEGA_1 = frozenset({"none", "tf", "va", "va_lora"})
+# the rows that are the base VLA's conditional pass at omega 1: no guidance and every two-branch
+# variant whose conditional branch is that VLA (R2, "dropout", has its own dropout-trained VLA:
+# `experiments.checkpoint_paths`)
+SAME_POLICY_AT_OMEGA_1 = frozenset({"none", *SAME_PARAMS_VARIANTS, *PRIOR_VARIANTS}) - {"dropout"}
 
 RULES = {
     "paired": (
