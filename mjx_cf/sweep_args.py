@@ -52,7 +52,7 @@ RUN_FILE = "run.json"
 CHUNK_DIR = "chunks"
 IMPLS = ("jax", "warp")
 # run-config keys added after runs were made: a stored run without one ran with this value
-CONFIG_DEFAULTS = {"impl": "jax"}
+CONFIG_DEFAULTS = {"impl": "jax", "flow_mode": "final"}
 # trials per result chunk when --chunk-size is not given: each chunk is one call of a unit's
 # program; on a GPU a chunk of 512 is latency-bound (CF-Spatial, 6 omegas, 50 trials/task on
 # an H200 on Warp, 2026-12-20: 35.5k simulated control steps/s in chunks of 512; the whole
@@ -400,6 +400,18 @@ def config_diff(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     return sorted(k for k in set(old) | set(new) if old.get(k, object()) != new.get(k, object()))
 
 
+def check_flow_mode(flow_mode: str, heads: Sequence[str], fix: str) -> None:
+    """Raises SweepArgError for an unknown flow mode, or a non-default one without the flow
+    head (`fix` says what to change then)."""
+    if flow_mode not in FLOW_MODES:
+        raise SweepArgError(
+            f"Unknown --flow-mode {flow_mode!r}.{_close(flow_mode, FLOW_MODES)} "
+            f"Choose {' or '.join(FLOW_MODES)}."
+        )
+    if flow_mode != "final" and "flow" not in heads:
+        raise SweepArgError(f"--flow-mode {flow_mode} acts on the flow head; {fix}.")
+
+
 def check_impl(impl: str) -> None:
     """Raises SweepArgError for an unknown physics backend, or warp without warp-lang or with an
     unknown $MJX_CF_WARP_GRAPH_MODE. For warp, first turns JAX's GPU preallocation off so that
@@ -498,16 +510,7 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
             f"Unknown --head {args.head!r}.{_close(args.head, head_choices)} Choose l1, flow or both."
         )
     heads = HEADS if args.head == "both" else (args.head,)
-    if args.flow_mode not in FLOW_MODES:
-        raise SweepArgError(
-            f"Unknown --flow-mode {args.flow_mode!r}.{_close(args.flow_mode, FLOW_MODES)} "
-            f"Choose {' or '.join(FLOW_MODES)}."
-        )
-    if args.flow_mode != "final" and "flow" not in heads:
-        raise SweepArgError(
-            f"--flow-mode {args.flow_mode} acts on the flow head; add --head flow (or both) "
-            "or drop --flow-mode."
-        )
+    check_flow_mode(args.flow_mode, heads, "add --head flow (or both) or drop --flow-mode")
     if args.schedule not in SCHEDULES:
         raise SweepArgError(
             f"Unknown --schedule {args.schedule!r}.{_close(args.schedule, SCHEDULES)} "

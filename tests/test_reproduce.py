@@ -169,6 +169,38 @@ def test_bad_impl_is_one_clear_error_and_writes_nothing(tmp_path, capsys, impl, 
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "preset,mode,message",
+    [
+        ("tiny", "velocty", "Unknown --flow-mode 'velocty'. Did you mean 'velocity'"),
+        ("tiny", "velocity", "preset 'tiny' runs the l1 head only: drop --flow-mode"),
+    ],
+)
+def test_bad_flow_mode_is_one_clear_error_and_writes_nothing(
+    tmp_path, capsys, preset, mode, message
+):
+    out = tmp_path / "r"
+    assert cli.main(["--preset", preset, "--out", str(out), "--flow-mode", mode]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_a_run_made_before_the_flow_mode_option_resumes_as_final_mixing(tmp_path):
+    """Runs (and their sweeps' chunk stores) stored without `flow_mode` mixed final chunks:
+    they resume under the default and are refused under another mode, naming the key."""
+    from mjx_cf.reproduce import pipeline
+    from mjx_cf.sweep_args import SweepArgError, check_out_dir
+
+    full = PRESETS["full"]
+    old = pipeline.run_config(full, None, "warp")
+    del old["flow_mode"]
+    (tmp_path / "run.json").write_text(json.dumps({"config": old}))
+    assert check_out_dir(tmp_path, pipeline.run_config(full, None, "warp"), True, False) == "resume"
+    with pytest.raises(SweepArgError, match="flow_mode: 'final' -> 'velocity'"):
+        check_out_dir(tmp_path, pipeline.run_config(full, None, "warp", "velocity"), True, False)
+
+
 def test_out_dir_holding_another_run_is_refused_untouched(tmp_path, capsys):
     out = tmp_path / "r"
     out.mkdir()
@@ -474,9 +506,10 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
         guidance: str = "none"
 
     def fake_run(
-        units, pending, write_chunk, cs, seed, cfg, progress=None, impl="jax", compiled=None,
-        pad=False, evaluators=None,
+        units, pending, write_chunk, cs, seed, cfg, flow_mode="final", progress=None, impl="jax",
+        compiled=None, pad=False, evaluators=None,
     ):  # fmt: skip
+        modes.add(flow_mode)
         now[0] += compile_s  # the wave's compiles
         if compiled is not None:
             compiled()
@@ -486,7 +519,7 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
                     now[0] += chunk_s
                     write_chunk(c, [{"seed": 0}])
 
-    written = []
+    written, modes = [], set()
     store = SimpleNamespace(
         pending_chunks=lambda n: list(range(n)),
         write_chunk=lambda c, recs, meta: written.append(c),
@@ -532,6 +565,11 @@ def test_time_budget_leaves_compiles_out_of_a_chunks_duration(monkeypatch):
     written.clear()
     stats = execute.run_specs(three, [store] * 3, preset, deadline=now[0] + 2.0)
     assert stats.complete and written == [0, 0, 0]
+    # the run's flow mode reaches every sweep call
+    assert modes == {"final"}
+    modes.clear()
+    execute.run_specs(three, [store] * 3, preset, flow_mode="velocity")
+    assert modes == {"velocity"}
 
 
 def test_the_report_header_names_the_devices_the_trials_ran_on():
@@ -542,3 +580,11 @@ def test_the_report_header_names_the_devices_the_trials_ran_on():
     )
     assert report._chunk_devices({"device": gpus[1], "devices": gpus[1:]}) == ""
     assert report._chunk_devices({"device": gpus[1], "devices": []}) == ""
+
+
+def test_the_report_says_how_the_flow_heads_branches_were_mixed():
+    full, tiny = PRESETS["full"], PRESETS["tiny"]
+    assert "`--flow-mode velocity`" in report._flow_mode_lines(full, {"flow_mode": "velocity"})[0]
+    # a run re-reported from before the option mixed final chunks
+    assert "`--flow-mode final`" in report._flow_mode_lines(full, {})[0]
+    assert report._flow_mode_lines(tiny, {"flow_mode": "final"}) == []  # no flow head

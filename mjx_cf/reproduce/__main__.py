@@ -40,6 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="physics: jax (default) or warp (MuJoCo Warp, one GPU; pip install -e '.[warp]')",
     )
     p.add_argument(
+        "--flow-mode",
+        default="final",
+        help="how CAG mixes the flow head's branches: final (the final action chunks, as the "
+        "original code; default) or velocity (the velocity at every integration step)",
+    )
+    p.add_argument(
         "--max-minutes",
         type=float,
         default=None,
@@ -76,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             log=lambda s: tqdm.write(s),
             progress=progress,
             impl=args.impl,
+            flow_mode=args.flow_mode,
         )
     except (PresetError, PolicyLoadError, SweepArgError, ReproduceError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -111,6 +111,7 @@ def run_specs(
     progress: Callable[[int, float], None] | None = None,
     device: str | None = None,
     impl: str = "jax",
+    flow_mode: str = "final",
 ) -> RunStats:
     """Runs every pending chunk of the planned sweeps (all in one global chunk numbering).
 
@@ -122,6 +123,8 @@ def run_specs(
             finishes and is written); None: no limit.
         progress: called with (trials, seconds) after every chunk.
         device: device summary stored in every chunk's meta.
+        impl: the physics (``Env``'s).
+        flow_mode: how the flow head's two branches mix (``guidance.cag.FLOW_MODES``).
 
     Returns:
         ``RunStats``; ``complete`` is False when the deadline stopped the run.
@@ -205,7 +208,7 @@ def run_specs(
             evaluators: dict = {}
             todo = sweep_lib.new_evaluators(
                 wave, pending, cs, preset.seed, rollout_config(preset), evaluators,
-                impl=impl, pad=True,
+                flow_mode=flow_mode, impl=impl, pad=True,
             )  # fmt: skip
             ahead[0] = (evaluators, time.time(), [pool.submit(timed_compile, *j) for j in todo])
 
@@ -230,7 +233,7 @@ def run_specs(
             last[0] = now
             sweep_lib.run(
                 wave, pending, write_chunk, cs, preset.seed, rollout_config(preset),
-                progress=progress, impl=impl, compiled=lambda t=started, k=k: compiled(t, k),
+                flow_mode=flow_mode, progress=progress, impl=impl, compiled=lambda t=started, k=k: compiled(t, k),
                 pad=True, evaluators=evaluators,
             )  # fmt: skip
         stats.complete = True

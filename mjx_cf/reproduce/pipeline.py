@@ -21,7 +21,7 @@ from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.metrics.io import command_line, describe_device
 from mjx_cf.reproduce import analysis, execute, experiments, report, tuning
 from mjx_cf.reproduce.presets import Preset, get_preset
-from mjx_cf.sweep_args import ChunkStore, check_impl, check_out_dir
+from mjx_cf.sweep_args import ChunkStore, check_flow_mode, check_impl, check_out_dir
 
 COMPILE_CACHE = ".jax_cache"
 # time kept free at the end of a budgeted command for selection and the report
@@ -49,13 +49,16 @@ class Outcome:
     omega_star: dict[str, float] | None = None
 
 
-def run_config(preset: Preset, checkpoints: str | None, impl: str = "jax") -> dict[str, Any]:
+def run_config(
+    preset: Preset, checkpoints: str | None, impl: str = "jax", flow_mode: str = "final"
+) -> dict[str, Any]:
     """The configuration that defines a reproduction (stored in ``run.json``)."""
     return {
         "kind": "mjx_cf.reproduce",
         "preset": preset.config(),
         "checkpoints": "bundled" if checkpoints is None else os.path.abspath(checkpoints),
         "impl": impl,
+        "flow_mode": flow_mode,
     }
 
 
@@ -66,6 +69,7 @@ def check_inputs(
     resume: bool,
     overwrite: bool,
     impl: str = "jax",
+    flow_mode: str = "final",
 ) -> tuple[Preset, dict, str, dict]:
     """Checks everything before anything is written.
 
@@ -77,13 +81,18 @@ def check_inputs(
     """
     preset = get_preset(preset_name)
     check_impl(impl)
+    check_flow_mode(
+        flow_mode, preset.heads,
+        f"preset {preset.name!r} runs the {' and '.join(preset.heads)} head only: drop "
+        "--flow-mode or choose a preset with the flow head",
+    )  # fmt: skip
     if checkpoints is not None and not Path(checkpoints).is_dir():
         raise sweep_lib.PolicyLoadError(
             f"--checkpoints {checkpoints!r} is not a directory; give a directory laid out like "
             "mjx_cf/checkpoints (vla_l1, vla_dropout_l1, va_l1, va_lora_l1, ... per head)."
         )
     policies = experiments.load_policies(preset, checkpoints)
-    config = run_config(preset, checkpoints, impl)
+    config = run_config(preset, checkpoints, impl, flow_mode)
     state = check_out_dir(Path(out), config, resume, overwrite)
     return preset, config, state, policies
 
@@ -110,6 +119,7 @@ def reproduce(
     log: Callable[[str], None] = print,
     progress: Callable[[int, float], None] | None = None,
     impl: str = "jax",
+    flow_mode: str = "final",
 ) -> Outcome:
     """Runs (or continues) a reproduction in ``out``.
 
@@ -124,6 +134,9 @@ def reproduce(
         log: progress messages.
         progress: per-chunk callback (trials, seconds).
         impl: the physics, ``'jax'`` or ``'warp'`` (``Env``'s; warp runs on one device).
+        flow_mode: how CAG mixes the flow head's branches: ``'final'`` (the final action
+            chunks, as the original code) or ``'velocity'`` (the velocity at every integration
+            step); the L1 head is unaffected.
 
     Returns:
         ``Outcome``.
@@ -135,7 +148,7 @@ def reproduce(
     """
     t0 = time.time()
     preset, config, state, policies = check_inputs(
-        preset_name, out, checkpoints, resume, overwrite, impl
+        preset_name, out, checkpoints, resume, overwrite, impl, flow_mode
     )
     out = Path(out)
     root = ChunkStore(out)
@@ -149,7 +162,7 @@ def reproduce(
     device = describe_device(impl)
     log(
         f"reproduce: preset {preset.name}, out {out}, device {device['summary']}, physics {impl}, "
-        f"JAX cache {cache}"
+        f"flow mode {flow_mode}, JAX cache {cache}"
     )
 
     batches = experiments.canonical_batches(preset)
@@ -162,7 +175,9 @@ def reproduce(
     _log_plan(log, "phase 1", phase1, stores1)
     for line in sweep_lib.truncated_instructions([u for ps in phase1 for u in ps.units]):
         log("  " + line)
-    s1 = execute.run_specs(phase1, stores1, preset, deadline, progress, device["summary"], impl)
+    s1 = execute.run_specs(
+        phase1, stores1, preset, deadline, progress, device["summary"], impl, flow_mode
+    )
     total = s1.chunks_total
     if not s1.complete:
         done = s1.chunks_done_before + s1.chunks_run
@@ -180,7 +195,9 @@ def reproduce(
     ]
     stores2 = execute.open_stores(out, phase2, config)
     _log_plan(log, "phase 2", phase2, stores2)
-    s2 = execute.run_specs(phase2, stores2, preset, deadline, progress, device["summary"], impl)
+    s2 = execute.run_specs(
+        phase2, stores2, preset, deadline, progress, device["summary"], impl, flow_mode
+    )
     total += s2.chunks_total
     done = total - (s2.chunks_total - s2.chunks_done_before - s2.chunks_run)
     if not s2.complete:
@@ -202,6 +219,7 @@ def reproduce(
         "devices": execute.devices_seen(stores),
         "wall_s": time.time() - t0,
         "command": command or command_line("mjx_cf.reproduce"),
+        "flow_mode": flow_mode,
     }
     written = report.write(measured, out, meta, config)
     return Outcome(True, total, total, time.time() - t0, written, omega_star)

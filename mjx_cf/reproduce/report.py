@@ -167,6 +167,18 @@ def _chunk_devices(meta: Mapping[str, Any]) -> str:
     return f" (this command); the trials ran on: {', '.join(seen)}"
 
 
+def _flow_mode_lines(p, meta: Mapping[str, Any]) -> list[str]:
+    """How CAG mixed the flow head's branches (a paragraph), when the preset runs that head."""
+    if "flow" not in p.heads:
+        return []
+    mode = meta.get("flow_mode", "final")
+    how = {
+        "final": "the two branches' final action chunks, as the original code does",
+        "velocity": "the two branches' velocities at every integration step",
+    }[mode]
+    return [f"Flow head's CAG (`--flow-mode {mode}`): it mixes {how}.", ""]
+
+
 def markdown(
     m: analysis.Measured,
     secs: Sequence[Section],
@@ -187,6 +199,7 @@ def markdown(
         f"({m.num_invalid} invalid, left out); wall time of the last command "
         f"{meta['wall_s']:.0f} s. Command: `{meta['command']}`.",
         "",
+        *_flow_mode_lines(p, meta),
         f"Seeds: base seed {p.seed}; a trial's rng is (seed, task index, trial number). "
         f"Evaluation trials are numbered 0..{p.trials - 1}; the omega of every guided row was "
         f"chosen on separate validation trials numbered from {VAL_TRIAL_OFFSET} "
