@@ -46,6 +46,10 @@ def parse_suites(text: str) -> list[str]:
     return list(CF_SUITES) if text == "all" else [ALIASES.get(s, s) for s in parse_names(text)]
 
 
+ENV_KEYS = ("XLA_FLAGS", "XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_PYTHON_CLIENT_MEM_FRACTION",
+            "JAX_COMPILATION_CACHE_DIR", "CUDA_VISIBLE_DEVICES")  # fmt: skip
+
+
 def machine() -> dict[str, Any]:
     """Date, host, JAX devices and package versions of this process."""
     devices = jax.devices()
@@ -61,6 +65,11 @@ def machine() -> dict[str, Any]:
             "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         },
         "versions": versions(),
+        # settings read from the environment that change what is measured (a command line
+        # alone does not show them: e.g. XLA_FLAGS=--xla_gpu_autotune_level=0)
+        "environment": {
+            k: v for k, v in sorted(os.environ.items()) if k in ENV_KEYS or k.startswith("MJX_CF_")
+        },
     }
 
 

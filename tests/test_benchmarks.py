@@ -31,6 +31,19 @@ def test_cag_step_builds_the_instructions_at_the_policies_token_length():
     np.testing.assert_array_equal(tokens, expected)
 
 
+def test_a_benchmark_records_the_environment_settings_that_change_its_numbers(monkeypatch):
+    """A GPU row measured under XLA_FLAGS=--xla_gpu_autotune_level=0 (2026-12-23) had the same
+    command line as the default: the JSON must say which settings it ran under."""
+    from benchmarks import _common
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_autotune_level=0")
+    monkeypatch.setenv("MJX_CF_COMPILE_AHEAD", "0")
+    monkeypatch.setenv("SOMETHING_ELSE", "1")
+    env = _common.machine()["environment"]
+    assert env["XLA_FLAGS"] == "--xla_gpu_autotune_level=0"
+    assert env["MJX_CF_COMPILE_AHEAD"] == "0" and "SOMETHING_ELSE" not in env
+
+
 @pytest.mark.slow
 def test_cag_step_runs_end_to_end(tmp_path):
     out = tmp_path / "cag_step.json"

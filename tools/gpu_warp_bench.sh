@@ -6,11 +6,13 @@
 # packages (mujoco without its studio app, filament renderer and mjx test data: 7 MB; warp without
 # tests, examples and the CPU-only warp-clang.so: 79 MB, in parts of PART_MB, default 20: q0 .. q3),
 # over consecutive calls while the machine is warm; `--stage` unpacks mujoco into /tmp/site and
-# copies each carried part to /tmp (the part size leaves room for a tracked tree of up to ~40 MB:
-# 37.6 MB on 2026-12-23; each call's carry plus the tree must stay under 64 MiB = 67.1 MB; a
+# copies each carried part to /tmp (each call's carry plus the tracked tree must stay under
+# 64 MiB = 67.1 MB: the tree was 41.8 MB on 2026-12-23, session 33, so mj and q0 now travel in
+# two calls, and the 23.6 MB kernel cache fits beside a tree of up to 43.5 MB only; a
 # staging call costs ~5 s of device time on a warm machine, so more, smaller parts cost little):
 #   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 q2 q3 SHA256
-#   call 1, carry [.warp/mj.tar.xz, .warp/q0]:  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
+#   call 1, carry [.warp/mj.tar.xz] (with .warp/q0 while the tree is under ~40 MB):  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
+#   call 1b, carry [.warp/q0]:  bash tools/gpu_warp_bench.sh --stage
 #   calls 2, 3, carry [.warp/q1], then [.warp/q2]:  bash tools/gpu_warp_bench.sh --stage && ...any GPU work...
 #   call 4, carry [.warp/q3, .warp/SHA256]:  bash tools/gpu_warp_bench.sh --stage
 #   (the kernel cache, 23.5 MB on 2026-12-23, in a call of its own: carry [.warp/kcache.tar.xz])
