@@ -15,13 +15,17 @@ import json
 from pathlib import Path
 
 
-def _series(doc: dict) -> tuple[dict, dict]:
-    """({label: [(batch, steps/s)]}, {label: [(batch, MiB)]}) of one benchmark document."""
+def _series(doc: dict, variants: set[str] | None = None) -> tuple[dict, dict]:
+    """({label: [(batch, steps/s)]}, {label: [(batch, MiB)]}) of one benchmark document;
+    `variants`: the cag_step variants to keep (None: all)."""
     dev = doc.get("device", "?").split(":")[-1]
     thr, mem = {}, {}
     if doc.get("benchmark") == "cag_step":
         for e in doc.get("batches", []):
             for name, v in e["variants"].items():
+                if variants is not None and name.split("/")[0] not in variants:
+                    continue
+                name = "env (cag_step)" if name == "env/-" else name
                 thr.setdefault(f"{name} ({dev})", []).append((e["batch"], v["control_steps_per_s"]))
             peak = e.get("peak_bytes") or (e.get("rollout_program_memory") or {}).get("total_bytes")
             if peak:
@@ -43,7 +47,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("json", nargs="+")
     ap.add_argument("--out", default="benchmarks/results/throughput_vs_batch.png")
+    ap.add_argument(
+        "--variants",
+        default="env,vla,cag_va",
+        help="cag_step variants to draw, comma separated, or 'all' (default env,vla,cag_va: the "
+        "others lie on the same line, cag_step's table has them)",
+    )
     args = ap.parse_args(argv)
+    variants = None if args.variants == "all" else set(args.variants.split(","))
     import matplotlib
 
     matplotlib.use("Agg")
@@ -51,24 +62,27 @@ def main(argv=None) -> int:
 
     thr, mem = {}, {}
     for p in args.json:
-        t, m = _series(json.loads(Path(p).read_text()))
+        t, m = _series(json.loads(Path(p).read_text()), variants)
         for into, new in ((thr, t), (mem, m)):  # one line per label across files (batch per file)
             for label, pts in new.items():
                 into.setdefault(label, []).extend(pts)
     if not thr:
         raise SystemExit("no cag_step, env_throughput or physics_backends data in the given files")
-    fig, axes = plt.subplots(1, 2 if mem else 1, figsize=(12 if mem else 7, 4.5), squeeze=False)
+    fig, axes = plt.subplots(1, 2 if mem else 1, figsize=(13 if mem else 8, 5), squeeze=False)
     ax = axes[0, 0]
-    for label, pts in sorted(thr.items()):
+    colors = plt.get_cmap("tab20").colors
+    for i, (label, pts) in enumerate(sorted(thr.items())):
         pts = sorted(pts)
-        ax.plot([b for b, _ in pts], [s for _, s in pts], marker="o", label=label)
+        style = "--" if "H200" in label else "-"  # the two GPU models apart at a glance
+        ax.plot([b for b, _ in pts], [s for _, s in pts], style, marker="o", label=label,
+                color=colors[i % len(colors)])  # fmt: skip
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xlabel("batch (concurrent trials)")
     ax.set_ylabel("control steps / s")
     ax.set_title("throughput vs batch")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0, -0.15), ncol=2)
     if mem:
         ax = axes[0, 1]
         for label, pts in sorted(mem.items()):
@@ -80,7 +94,7 @@ def main(argv=None) -> int:
         ax.set_ylabel("MiB")
         ax.set_title("memory vs batch (rollout program)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0, -0.15))
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=120)

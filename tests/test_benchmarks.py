@@ -65,3 +65,29 @@ def test_omega_sweep_vmap_equals_loop_end_to_end(tmp_path):
     assert omega_sweep.main(argv) == 0
     modes = json.loads(out.read_text())["modes"]
     assert modes["loop"]["agreement_with_vmap"]["identical_trials"] == 1.0
+
+
+def test_the_plot_draws_the_chosen_cag_step_variants_per_device():
+    from benchmarks import plot
+
+    row = {"control_steps_per_s": 1.0}
+    doc = {
+        "benchmark": "cag_step",
+        "device": "gpu:NVIDIA H100 80GB HBM3",
+        "batches": [
+            {
+                "batch": b,
+                "peak_bytes": 2**20 * b,
+                "variants": {"env/-": row, "vla/l1": row, "cag_tf/l1": row},
+            }
+            for b in (256, 1024)
+        ],
+    }
+    thr, mem = plot._series(doc, {"env", "vla"})
+    assert sorted(thr) == [
+        "env (cag_step) (NVIDIA H100 80GB HBM3)",
+        "vla/l1 (NVIDIA H100 80GB HBM3)",
+    ]
+    assert thr["vla/l1 (NVIDIA H100 80GB HBM3)"] == [(256, 1.0), (1024, 1.0)]
+    assert mem == {"peak (NVIDIA H100 80GB HBM3)": [(256, 256.0), (1024, 1024.0)]}
+    assert len(plot._series(doc)[0]) == 3  # None: every variant
