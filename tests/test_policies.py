@@ -218,6 +218,10 @@ def test_policy_fn_matches_batched_apply_and_flow_api(models):
         model_lib.apply_chunk(graphdef, params, jax.tree.map(lambda x: x[0], obs), tokens[0], rng)
     with pytest.raises(ValueError, match="flow-head"):
         model_lib.velocity(l1_graphdef, l1_params, jnp.zeros((B, TINY.context_dim)), batched, 0.5)
+    # instructions tokenized at another length: the error names the model's length and the fix
+    short = tokens[:, : TINY.max_tokens - 2]
+    with pytest.raises(ValueError, match=f"reads {TINY.max_tokens} ids .*tokens_for"):
+        model_lib.apply_chunk(graphdef, params, obs, short, rng)
 
 
 def test_flow_sample_is_exact_euler():

@@ -275,6 +275,14 @@ def _check_inputs(config: ModelConfig, obs: Obs, tokens: jax.Array) -> None:
     }
     found = {k: tuple(obs[k].shape) for k in ("proprio", "objects", "object_mask")}
     found["tokens"] = tuple(tokens.shape)
+    if found["tokens"][:-1] == (b,) and found["tokens"][-1] != config.max_tokens:
+        raise ValueError(
+            f"tokens: this model reads {config.max_tokens} ids per instruction, found "
+            f"{found['tokens'][-1]}. Tokenize at the model's length: "
+            "tokenizer.tokenize_batch(texts, config.vocab_size, config.max_tokens), or "
+            "TrialBatch.tokens_for(config) as an Evaluator's tokens= (its default is the "
+            "trial batch's own length)."
+        )
     for key, shape in expected.items():
         if found[key] != shape:
             raise ValueError(
