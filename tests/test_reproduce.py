@@ -173,7 +173,7 @@ def test_bad_impl_is_one_clear_error_and_writes_nothing(tmp_path, capsys, impl, 
     "preset,mode,message",
     [
         ("tiny", "velocty", "Unknown --flow-mode 'velocty'. Did you mean 'velocity'"),
-        ("tiny", "velocity", "preset 'tiny' runs the l1 head only: drop --flow-mode"),
+        ("tiny", "velocity", "preset 'tiny' runs the l1 head only: drop --flow-mode, or add"),
     ],
 )
 def test_bad_flow_mode_is_one_clear_error_and_writes_nothing(
@@ -183,6 +183,22 @@ def test_bad_flow_mode_is_one_clear_error_and_writes_nothing(
     assert cli.main(["--preset", preset, "--out", str(out), "--flow-mode", mode]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_heads_and_flow_mode_options_shape_the_run_config_and_write_nothing(tmp_path, capsys):
+    from mjx_cf.reproduce import pipeline
+
+    out = tmp_path / "r"
+    preset, config, state, policies = pipeline.check_inputs(
+        "tiny", out, None, False, False, "jax", "velocity", "flow"
+    )
+    assert preset.heads == ("flow",) and config["preset"]["heads"] == ("flow",)
+    assert config["flow_mode"] == "velocity" and state == "fresh"
+    assert {k[0] for k in policies} == {"flow"} and not out.exists()
+    assert cli.main(["--preset", "tiny", "--out", str(out), "--heads", "l2"]) == 2
+    err = capsys.readouterr().err
+    assert "--heads 'l2': choose among l1, flow" in err and err.count("\n") == 1
     assert not out.exists()
 
 

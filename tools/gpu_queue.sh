@@ -10,7 +10,8 @@
 # exit status is not run again, so a call after the runner died continues with the next job.
 # Each finished job comes back as OUT/NAME.tgz (its directory, its log, its exit status and
 # wall time); OUT/queue.txt says where every job stands. The device returns at most 8 files of
-# at most 16 MiB a call: a job's archive that does not fit waits for the next call.
+# at most 16 MiB a call: an archive over 15 MB comes in parts, and one that does not fit this
+# call's 8 files waits for the next call.
 set -u
 OUT=${1:?out}; JOBS=${2:?jobs file}; WAIT_S=${WAIT_S:-540}
 Q=/tmp/gpuq; mkdir -p "$Q/done" "$OUT"; touch "$Q/sent"
@@ -22,7 +23,7 @@ if [ "${QUEUE_RUNNER:-}" = 1 ]; then  # the detached runner itself
     mkdir -p "$J"; t0=$(date +%s); echo "$(date +%T) start" > "$J/time.txt"
     JOB=$J timeout -k 10 "$limit" bash -c "$cmd" > "$J/log" 2>&1 < /dev/null; rc=$?
     echo "$(date +%T) end, exit $rc, $(( $(date +%s) - t0 )) s" >> "$J/time.txt"; echo $rc > "$J/rc"
-    tar -C "$Q" --exclude="$name/.jax_cache" -czf "$Q/done/$name.tgz" "$name"
+    tar -C "$Q" --exclude=.jax_cache -czf "$Q/done/$name.tgz" "$name"
   done
   exit 0
 fi
@@ -44,12 +45,11 @@ running=$(kill -0 "$(cat "$Q/pid")" 2>/dev/null && echo 1 || echo 0)
     else echo "$name: waiting"; fi
   done
 } | tee "$OUT/queue.txt"
+. "$(dirname "$0")/device_send.sh"  # send FILE NAME: into OUT, in 15-MB parts if larger
 for f in "$Q"/done/*.tgz; do
   [ -f "$f" ] || continue; n=$(basename "$f")
   grep -qx "$n" "$Q/sent" && continue
-  (( $(stat -c %s "$f") > 16000000 )) && { echo "not sent: $n is over 16 MB"; continue; }
-  (( $(ls "$OUT" | wc -l) >= 8 )) && { echo "not sent now: $n (OUT holds 8 files)"; continue; }
-  cp "$f" "$OUT/" && echo "$n" >> "$Q/sent" && echo "sent $n ($(stat -c %s "$f") bytes)"
+  send "$f" "$n" && echo "$n" >> "$Q/sent"
 done
 for J in "$Q"/*/; do  # the tail of what runs now
   [ -f "$J/log" ] && [ ! -f "$J/rc" ] && { echo "--- $(basename "$J") (running):"; tr '\r' '\n' < "$J/log" | grep -v -i "warp\|^Module\|overflow\|iterations limit" | tail -n 8; }

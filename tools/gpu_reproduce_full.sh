@@ -76,14 +76,7 @@ echo "reproduce exit $rc (0 done, 3 stopped at the time budget: call again; 4 st
 grep -v -i "overflow\|To disable\|^Module\|iterations limit\|^Warp 1\|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda\|Kernel cache\|/root/.cache" \
   /tmp/repro_$PRESET.log | tr '\r' '\n' | grep -v "^trials:" | tail -n 40
 grep -v -i "overflow\|iterations limit\|^Module" /tmp/repro_$PRESET.log | tr '\r' '\n' | grep -v "^trials:" > "$RUN/console_$(date +%H%M%S).log"
-# the device returns at most 8 files of 16 MiB each: send FILE NAME puts FILE into OUT as NAME,
-# or as NAME.part0, part1, ... of 15 MB (cat NAME.part* > NAME), unless the parts would not fit
-send() {
-  local size n; size=$(stat -c %s "$1"); n=$(( (size + 14999999) / 15000000 ))
-  if (( n + $(ls "$OUT" | wc -l) > 8 )); then echo "not sent: $2 ($size bytes in $n parts; OUT holds at most 8 files)"; return 1; fi
-  if (( n <= 1 )); then cp "$1" "$OUT/$2"; else split -b 15000000 -d -a 1 "$1" "$OUT/$2.part"; fi
-  ls -l "$OUT/$2"*
-}
+. "$(dirname "$0")/device_send.sh"  # send FILE NAME: into OUT, in 15-MB parts if larger
 tar -C "$RUN" --exclude=./.jax_cache -czf /tmp/run_$PRESET.tar.gz . && send /tmp/run_$PRESET.tar.gz $PRESET.tar.gz
 [ -f "$RUN/REPRODUCTION.md" ] && cp "$RUN/REPRODUCTION.md" "$OUT/"
 # once the run has stopped (or with KCACHE=1: xz takes a while), for the next fresh machine:

@@ -40,6 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="physics: jax (default) or warp (MuJoCo Warp, one GPU; pip install -e '.[warp]')",
     )
     p.add_argument(
+        "--heads",
+        default=None,
+        help="run only these policy heads, comma separated: l1, flow (default: the preset's)",
+    )
+    p.add_argument(
         "--flow-mode",
         default="final",
         help="how CAG mixes the flow head's branches: final (the final action chunks, as the "
@@ -83,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             progress=progress,
             impl=args.impl,
             flow_mode=args.flow_mode,
+            heads=args.heads,
         )
     except (PresetError, PolicyLoadError, SweepArgError, ReproduceError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -20,7 +20,7 @@ import jax
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.metrics.io import command_line, describe_device
 from mjx_cf.reproduce import analysis, execute, experiments, report, tuning
-from mjx_cf.reproduce.presets import Preset, get_preset
+from mjx_cf.reproduce.presets import Preset, get_preset, with_heads
 from mjx_cf.sweep_args import ChunkStore, check_flow_mode, check_impl, check_out_dir
 
 COMPILE_CACHE = ".jax_cache"
@@ -70,6 +70,7 @@ def check_inputs(
     overwrite: bool,
     impl: str = "jax",
     flow_mode: str = "final",
+    heads: str | None = None,
 ) -> tuple[Preset, dict, str, dict]:
     """Checks everything before anything is written.
 
@@ -79,12 +80,12 @@ def check_inputs(
     Raises:
         presets.PresetError, sweep.PolicyLoadError, sweep_args.SweepArgError: one clear message.
     """
-    preset = get_preset(preset_name)
+    preset = with_heads(get_preset(preset_name), heads)
     check_impl(impl)
     check_flow_mode(
         flow_mode, preset.heads,
         f"preset {preset.name!r} runs the {' and '.join(preset.heads)} head only: drop "
-        "--flow-mode or choose a preset with the flow head",
+        "--flow-mode, or add the flow head (--heads flow or --heads l1,flow)",
     )  # fmt: skip
     if checkpoints is not None and not Path(checkpoints).is_dir():
         raise sweep_lib.PolicyLoadError(
@@ -120,6 +121,7 @@ def reproduce(
     progress: Callable[[int, float], None] | None = None,
     impl: str = "jax",
     flow_mode: str = "final",
+    heads: str | None = None,
 ) -> Outcome:
     """Runs (or continues) a reproduction in ``out``.
 
@@ -137,6 +139,7 @@ def reproduce(
         flow_mode: how CAG mixes the flow head's branches: ``'final'`` (the final action
             chunks, as the original code) or ``'velocity'`` (the velocity at every integration
             step); the L1 head is unaffected.
+        heads: run only these of the preset's policy heads (comma separated); None: all.
 
     Returns:
         ``Outcome``.
@@ -148,7 +151,7 @@ def reproduce(
     """
     t0 = time.time()
     preset, config, state, policies = check_inputs(
-        preset_name, out, checkpoints, resume, overwrite, impl, flow_mode
+        preset_name, out, checkpoints, resume, overwrite, impl, flow_mode, heads
     )
     out = Path(out)
     root = ChunkStore(out)

@@ -180,3 +180,18 @@ def get_preset(name: str) -> Preset:
     close = difflib.get_close_matches(str(name), list(PRESETS), n=1)
     hint = f" Did you mean {close[0]!r}?" if close else ""
     raise PresetError(f"Unknown preset {name!r}.{hint} Choose one of: {', '.join(PRESETS)}.")
+
+
+def with_heads(preset: Preset, heads: str | None) -> Preset:
+    """``preset`` running only ``heads`` (comma separated, e.g. ``"flow"``); None: as it is.
+
+    Raises:
+        PresetError: an unknown head name, or none.
+    """
+    if heads is None:
+        return preset
+    names = tuple(dict.fromkeys(h.strip() for h in heads.split(",") if h.strip()))
+    unknown = [h for h in names if h not in HEADS]
+    if unknown or not names:
+        raise PresetError(f"--heads {heads!r}: choose among {', '.join(HEADS)} (comma separated).")
+    return dataclasses.replace(preset, heads=names)
