@@ -145,6 +145,21 @@ def test_tiny_rerun_asks_for_resume_and_resume_finishes_without_running(tiny, ca
     assert "reproduced" in capsys.readouterr().out
 
 
+@pytest.mark.slow
+def test_tiny_preset_for_the_flow_head_with_velocity_mixing(tmp_path):
+    """`--heads flow --flow-mode velocity` end to end (~4 min here): the report is complete,
+    names the mix, and every trial is a flow-head trial."""
+    out = tmp_path / "flow"
+    argv = ["--preset", "tiny", "--out", str(out), "--heads", "flow", "--flow-mode", "velocity"]
+    assert cli.main(argv) == 0
+    results = _check_verdict_lines(out)
+    assert results["config"]["flow_mode"] == "velocity"
+    assert results["config"]["preset"]["heads"] == ["flow"]
+    assert "(`--flow-mode velocity`)" in (out / "REPRODUCTION.md").read_text()
+    with open(out / "trials.csv", newline="", encoding="utf-8") as f:
+        assert {r["head"] for r in csv.DictReader(f)} == {"flow"}
+
+
 # ------------------------------------------------------------------------------- bad input
 
 
