@@ -233,8 +233,8 @@ def run_specs(
             last[0] = now
             sweep_lib.run(
                 wave, pending, write_chunk, cs, preset.seed, rollout_config(preset),
-                flow_mode=flow_mode, progress=progress, impl=impl, compiled=lambda t=started, k=k: compiled(t, k),
-                pad=True, evaluators=evaluators,
+                flow_mode=flow_mode, progress=progress, impl=impl,
+                compiled=lambda t=started, k=k: compiled(t, k), pad=True, evaluators=evaluators,
             )  # fmt: skip
         stats.complete = True
     except OutOfTime:

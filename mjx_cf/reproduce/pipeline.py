@@ -139,7 +139,8 @@ def reproduce(
         flow_mode: how CAG mixes the flow head's branches: ``'final'`` (the final action
             chunks, as the original code) or ``'velocity'`` (the velocity at every integration
             step); the L1 head is unaffected.
-        heads: run only these of the preset's policy heads (comma separated); None: all.
+        heads: run only these policy heads (comma separated, among ``l1``, ``flow``); None: the
+            preset's.
 
     Returns:
         ``Outcome``.
