@@ -27,7 +27,7 @@ import numpy as np
 from benchmarks import _common as B
 from mjx_cf.env import warp_backend as W
 from mjx_cf.evaluate.rollout import RolloutConfig
-from mjx_cf.evaluate.runner import Evaluator, records
+from mjx_cf.evaluate.runner import PACK_BELOW, Evaluator, records
 from mjx_cf.evaluate.sweep import guided_apply_for, plan
 from mjx_cf.sweep_args import IMPLS
 
@@ -60,6 +60,12 @@ def main(argv=None) -> int:
         help="run each unit N times; the first run is the row's, the others are kept as "
         "repeat_run_s (what a first call costs beyond a warm one, e.g. Warp's graph captures)",
     )
+    ap.add_argument(
+        "--pack-buckets",
+        action="store_true",
+        help=f"pack the buckets of fewer than {PACK_BELOW} trials into union programs "
+        "(as mjx_cf.sweep --pack-buckets)",
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     suites = B.parse_suites(args.suites)
@@ -70,7 +76,10 @@ def main(argv=None) -> int:
         rep["warp_graph_mode"] = W.graph_mode_name()
         rep["xla_gpu_memory"] = gpu_memory
     t_start = time.perf_counter()
-    units = plan(suites, [args.head], [args.guidance], [args.omega], args.trials, args.chunk_size)
+    units = plan(
+        suites, [args.head], [args.guidance], [args.omega], args.trials, args.chunk_size,
+        pack_below=PACK_BELOW if args.pack_buckets else 0,
+    )  # fmt: skip
     setup_s = time.perf_counter() - t_start
 
     def rollout_cfg(max_steps: int) -> RolloutConfig:

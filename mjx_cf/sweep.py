@@ -22,6 +22,7 @@ import numpy as np
 from mjx_cf import distributed, sweep_args
 from mjx_cf.evaluate import sweep as sweep_lib
 from mjx_cf.evaluate.rollout import RolloutConfig
+from mjx_cf.evaluate.runner import PACK_BELOW
 from mjx_cf.metrics import io as metrics_io
 from mjx_cf.metrics import report as report_lib
 from mjx_cf.metrics import tables
@@ -67,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         units = sweep_lib.plan(
             sweep.suites, sweep.heads, sweep.guidance, sweep.omega, sweep.trials, sweep.chunk_size,
             sweep.policy, sweep.prior, cache=PROGRAMS,
+            pack_below=PACK_BELOW if sweep.pack_buckets else 0,
         )  # fmt: skip
         for u in units:  # the chunk length must cover --replan
             if u.cond.config.horizon < args.replan:

@@ -29,7 +29,7 @@ import numpy as np
 
 from mjx_cf import distributed
 from mjx_cf.env import warp_backend
-from mjx_cf.evaluate.runner import check_seed
+from mjx_cf.evaluate.runner import PACK_BELOW, check_seed
 from mjx_cf.guidance.cag import (
     FLOW_MODES,
     GUIDANCE_VARIANTS,
@@ -52,7 +52,7 @@ RUN_FILE = "run.json"
 CHUNK_DIR = "chunks"
 IMPLS = ("jax", "warp")
 # run-config keys added after runs were made: a stored run without one ran with this value
-CONFIG_DEFAULTS = {"impl": "jax", "flow_mode": "final"}
+CONFIG_DEFAULTS = {"impl": "jax", "flow_mode": "final", "pack_buckets": False}
 # trials per result chunk when --chunk-size is not given: each chunk is one call of a unit's
 # program; on a GPU a chunk of 512 is latency-bound (CF-Spatial, 6 omegas, 50 trials/task on
 # an H200 on Warp, 2026-12-20: 35.5k simulated control steps/s in chunks of 512; the whole
@@ -282,6 +282,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="physics: jax (MJX's JAX backend, default) or warp (MuJoCo Warp, one GPU; needs "
         "warp-lang: pip install -e '.[warp]'); each chunk is one Warp call",
     )
+    p.add_argument(
+        "--pack-buckets",
+        action="store_true",
+        help=f"pack the topology buckets of fewer than {PACK_BELOW} trials into union programs "
+        "(fewer, larger programs for a GPU, which runs small ones at its launch latency; the "
+        "same initial states and observations, physics equal up to floating point)",
+    )
     dist = p.add_argument_group(
         "multi-process runs",
         "start the same command once per process (per host, or several on one host); process 0 "
@@ -339,6 +346,8 @@ class SweepArgs:
         wait_steps: no-op steps before the policy starts (objects settle).
         max_steps: cap on every task's horizon (None: each task's LIBERO horizon).
         impl: the physics, ``'jax'`` or ``'warp'`` (``Env``'s).
+        pack_buckets: run the buckets of fewer than ``runner.PACK_BELOW`` trials packed into
+            union programs (``runner.pack_buckets``).
         out: run directory.
         resume: continue an existing run.
         overwrite: replace an existing run.
@@ -362,6 +371,7 @@ class SweepArgs:
     wait_steps: int
     max_steps: int | None
     impl: str
+    pack_buckets: bool
     out: Path
     resume: bool
     overwrite: bool
@@ -371,7 +381,7 @@ class SweepArgs:
         """The keys that define the run (stored in run.json, compared on --resume)."""
         keys = (
             "omega suites trials guidance policy prior heads flow_mode schedule omega_start "
-            "schedule_reverse seed chunk_size replan wait_steps max_steps impl"
+            "schedule_reverse seed chunk_size replan wait_steps max_steps impl pack_buckets"
         ).split()
         return to_jsonable({k: getattr(self, k) for k in keys})
 
@@ -561,6 +571,7 @@ def validate_args(args: argparse.Namespace, known_suites: Sequence[str]) -> Swee
         wait_steps=int(args.wait_steps),
         max_steps=None if args.max_steps is None else int(args.max_steps),
         impl=impl,
+        pack_buckets=bool(args.pack_buckets),
         out=Path(args.out),
         resume=bool(args.resume),
         overwrite=bool(args.overwrite),

@@ -275,6 +275,22 @@ def test_run_without_impl_key_resumes_as_jax(tmp_path):
             validate_args(parse(tmp_path, "--omega", "0,1.5", "--resume", "--impl", "warp"), SUITES)
 
 
+def test_run_without_pack_key_resumes_unpacked_and_a_packed_run_keeps_its_plan(tmp_path):
+    """A run made before --pack-buckets existed ran the plain bucket plan; --resume of a packed
+    run without the flag (another plan, other chunks) is refused, naming the key."""
+    s = validate_args(parse(tmp_path, "--omega", "0,1.5"), SUITES)
+    store = prepare_out_dir(s)
+    run_file = tmp_path / "run" / "run.json"
+    run = json.loads(run_file.read_text())
+    assert run["config"].pop("pack_buckets") is False
+    run_file.write_text(json.dumps(run))
+    store.write_chunk(0, [])
+    resumed = validate_args(parse(tmp_path, "--omega", "0,1.5", "--resume"), SUITES)
+    assert resumed.out_state == "resume" and not resumed.pack_buckets
+    with pytest.raises(SweepArgError, match=r"pack_buckets: False -> True"):
+        validate_args(parse(tmp_path, "--omega", "0,1.5", "--resume", "--pack-buckets"), SUITES)
+
+
 def test_config_diff():
     assert config_diff({"a": 1, "b": [1, 2]}, {"a": 1, "b": (1, 2)}) == []
     assert config_diff({"a": 1, "b": 2}, {"a": 1, "c": 2}) == ["b", "c"]

@@ -41,3 +41,18 @@ def test_suite_aliases_name_the_canonical_suites(tmp_path, capsys):
         == 2
     )
     assert "not a number" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag, pack_below", [([], 0), (["--pack-buckets"], sweep.PACK_BELOW)])
+def test_pack_buckets_reaches_the_plan(tmp_path, monkeypatch, capsys, flag, pack_below):
+    seen = {}
+
+    def plan(*args, **kwargs):  # stop at the plan: nothing compiled, nothing written
+        seen.update(kwargs)
+        raise sweep.sweep_args.SweepArgError("stopped at the plan")
+
+    monkeypatch.setattr(sweep.sweep_lib, "plan", plan)
+    out = tmp_path / "run"
+    assert sweep.main([*flag, "--out", str(out)]) == 2
+    assert "stopped at the plan" in capsys.readouterr().err
+    assert seen["pack_below"] == pack_below and not out.exists()

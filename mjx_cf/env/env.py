@@ -136,17 +136,20 @@ class Env:
         data = mjx.kinematics(m, data)  # world poses of the region bodies (drawers opened)
         reg = task.place_region
         box = task.region_xy_box[reg]  # [S, 4] placement box in the region body's frame
-        u = jax.random.uniform(k_xy, (S, 2))
+        # draws by each slot's row in the task's own bucket (`TaskParams.slot_draw`): the same
+        # states in a union of buckets (a prefix of a larger draw is the smaller draw)
+        u = jax.random.uniform(k_xy, (S, 2))[task.slot_draw]
         local = jnp.concatenate(
             [box[:, :2] + u * (box[:, 2:] - box[:, :2]), task.region_center[reg, 2:3]], axis=1
         )
         body = task.region_body[reg]
         world = data.xpos[body] + jnp.einsum("sij,sj->si", data.xmat[body], local)
         xy_region, z_surface = world[:, :2], world[:, 2]
-        yaw = task.place_yaw[:, 0] + jax.random.uniform(k_yaw, (S,)) * (
+        yaw = task.place_yaw[:, 0] + jax.random.uniform(k_yaw, (S,))[task.slot_draw] * (
             task.place_yaw[:, 1] - task.place_yaw[:, 0]
         )
-        jitter = 0.004 * jax.random.uniform(k_stack, (S, 2), minval=-1.0, maxval=1.0)
+        draw = jax.random.uniform(k_stack, (S, 2), minval=-1.0, maxval=1.0)
+        jitter = 0.004 * draw[task.slot_draw]
         sup = jnp.clip(task.place_support, 0)
         on_obj = task.place_support >= 0
         xy, z = xy_region, z_surface + h / 2
@@ -337,9 +340,12 @@ class Env:
             ],
             axis=1,
         )
-        pad = NUM_TOKENS - S - NF
+        # [slots, fixtures, zero tokens] in the order of the task's own bucket (`token_src`:
+        # the identity unless the bucket is a union; then its parked fixtures are left out)
+        pad = NUM_TOKENS - S - NF + 1
         feats = jnp.concatenate([slot_feat, fix_feat, jnp.zeros((pad, NUM_FEATURES))], axis=0)
-        mask = jnp.concatenate([task.present, jnp.ones(NF, bool), jnp.zeros(pad, bool)])
+        mask = jnp.concatenate([task.present, task.fixture_present, jnp.zeros(pad, bool)])
+        feats, mask = feats[task.token_src], mask[task.token_src]
         perm = state.token_perm
         return {
             "proprio": gripper.proprio(qg),

@@ -46,6 +46,8 @@ class TrialBatch:
     omega: np.ndarray  # f32[N]
     max_steps: int  # the longest horizon of the batch's tasks (static: the scan length)
     instructions: tuple[str, ...] = ()  # each task's instruction as given to the policy
+    # each task's own bucket when `scene` is a union of several (`pack_buckets`); () = `scene`'s
+    own_keys: tuple[sc_compile.BucketKey, ...] = ()
 
     def tokens_for(self, config) -> np.ndarray:
         """i32[num_tasks, config.max_tokens]: the instructions as a model of `config` reads them."""
@@ -71,6 +73,59 @@ def group_by_bucket(tasks: Sequence[TaskSpec]) -> list[tuple[sc_compile.BucketKe
     return out
 
 
+PACK_BELOW = 512  # trials: units this small run at a GPU's launch latency (benchmarks/README.md)
+
+
+def pack_buckets(
+    groups: Sequence[tuple[sc_compile.BucketKey, list[TaskSpec]]],
+    is_small: Callable[[Sequence[TaskSpec]], bool],
+) -> list[tuple[sc_compile.BucketKey, list[TaskSpec], list[sc_compile.BucketKey]]]:
+    """(bucket, tasks, each task's own bucket): the small buckets packed first-fit, in order,
+    into unions (`scenes.compile.union_key`) of buckets with the same longest horizon (the
+    union's scan length: a shorter bucket would pay for the longer), while the union holds
+    every task's objects, fixtures and regions in NUM_TOKENS observation tokens and MAX_REGIONS
+    regions, and until it is no longer small. A union runs
+    its tasks' trials from the same initial states and observations as their own buckets (one
+    program instead of several; physics equal up to floating point: the union has more bodies)."""
+    out: list[tuple] = []
+    packs: list[int] = []  # indices into `out` of the unions still small enough to grow
+    for key, sub in groups:
+        owns = [key] * len(sub)
+        if not is_small(sub):
+            out.append((key, list(sub), owns))
+            continue
+        for i in packs:
+            pkey, psub, powns = out[i]
+            cand = sc_compile.union_key([*dict.fromkeys(powns), key])
+            if (
+                is_small(psub)
+                and _horizon(psub) == _horizon(sub)
+                and _holds(cand, psub + list(sub), powns + owns)
+            ):
+                out[i] = (cand, psub + list(sub), powns + owns)
+                break
+        else:
+            packs.append(len(out))
+            out.append((key, list(sub), owns))
+    return out
+
+
+def _horizon(tasks) -> int:
+    return max(t.max_steps for t in tasks)
+
+
+def _holds(key: sc_compile.BucketKey, tasks, owns) -> bool:
+    if sc_compile.num_tokens(key) > sc_compile.NUM_TOKENS:
+        return False
+    scene = sc_compile.build_scene(key)
+    try:
+        for t, o in zip(tasks, owns, strict=True):
+            sc_compile.task_params(scene, t, t.index, own=o)
+    except sc_compile.SceneError:  # e.g. more than MAX_REGIONS regions
+        return False
+    return True
+
+
 def trial_rng(seed, task_index, trial):
     """The rng of one trial: a function of (seed, task index, trial number) only (each may be
     traced; a uint32 seed gives the key of the same Python int)."""
@@ -83,16 +138,29 @@ def make_trials(
     trials: int,
     omegas: Sequence[float],
     instruction_override: Callable[[TaskSpec], str] | None = None,
+    pack_below: int = 0,
 ) -> list[TrialBatch]:
     """One TrialBatch per topology bucket: every task x trial x omega, omega fastest.
 
     Tasks of a bucket with different horizons share the batch (one compile): the scan runs the
-    longest horizon and each trial stops counting at its own (`TrialBatch.horizons`).
+    longest horizon and each trial stops counting at its own (`TrialBatch.horizons`). With
+    `pack_below`, buckets of fewer trials than that are packed into unions (`pack_buckets`):
+    fewer, larger programs, the same initial states and observations.
     """
+    groups = [(k, sub, [k] * len(sub)) for k, sub in group_by_bucket(tasks)]
+    if pack_below:
+        groups = pack_buckets(
+            [g[:2] for g in groups], lambda sub: len(sub) * trials * len(omegas) < pack_below
+        )
     batches = []
-    for key, sub in group_by_bucket(tasks):
+    for key, sub, owns in groups:
         scene = sc_compile.build_scene(key)
-        params = sc_compile.stack_params([sc_compile.task_params(scene, t, t.index) for t in sub])
+        params = sc_compile.stack_params(
+            [
+                sc_compile.task_params(scene, t, t.index, own=o)
+                for t, o in zip(sub, owns, strict=True)
+            ]
+        )
         text = [instruction_override(t) if instruction_override else t.instruction for t in sub]
         nt, no = len(sub), len(omegas)
         batches.append(
@@ -106,6 +174,7 @@ def make_trials(
                 trial=np.tile(np.repeat(np.arange(trials, dtype=np.int32), no), nt),
                 omega=np.tile(np.asarray(omegas, np.float32), nt * trials),
                 max_steps=max(t.max_steps for t in sub),
+                own_keys=tuple(owns) if any(o != key for o in owns) else (),
             )
         )
     return batches
@@ -282,11 +351,20 @@ def chunks(num_trials: int, chunk_size: int) -> Iterator[np.ndarray]:
 def records(batch: TrialBatch, sel: np.ndarray, metrics, extra: dict) -> list[dict]:
     """Compact per-trial records (DESIGN.md's trial record) of one chunk."""
     names = _target_names(batch)
+    # a union's touch targets by their index in the task's own bucket, as if it ran there
+    own_names = [
+        sc_compile.target_names(sc_compile.build_scene(own), t)
+        for t, own in zip(batch.tasks, batch.own_keys or [None] * len(batch.tasks), strict=True)
+        if own is not None
+    ]
     out = []
     for j, i in enumerate(sel):
         ti = int(batch.task_index[i])
         t = batch.tasks[ti]
         ft = int(metrics.first_touched[j])
+        name = names[ti][ft] if ft >= 0 else ""
+        if ft >= 0 and own_names:
+            ft = own_names[ti].index(name)
         gp = metrics.grasp_pos[j]
         out.append(
             {
@@ -300,7 +378,7 @@ def records(batch: TrialBatch, sel: np.ndarray, metrics, extra: dict) -> list[di
                 "seed": int(batch.trial[i]),
                 "omega": float(batch.omega[i]),
                 "first_touched": ft,
-                "first_touched_name": names[ti][ft] if ft >= 0 else "",
+                "first_touched_name": name,
                 "faithful_grounding": bool(metrics.faithful_grounding[j]),
                 "biased_grounding": bool(metrics.biased_grounding[j]),
                 "faithful_success": bool(metrics.faithful_success[j]),

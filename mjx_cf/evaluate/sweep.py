@@ -154,13 +154,13 @@ class ProgramCache:
         self.evaluators: dict = {}
         self._batches: OrderedDict[tuple, list[TrialBatch]] = OrderedDict()
 
-    def trials(self, tasks, trials: int, omegas) -> list[TrialBatch]:
-        """``make_trials(tasks, trials, omegas)``, or the batches it gave before."""
-        key = (tuple(tasks), int(trials), tuple(float(w) for w in omegas))
+    def trials(self, tasks, trials: int, omegas, pack_below: int = 0) -> list[TrialBatch]:
+        """``make_trials(tasks, trials, omegas, pack_below=...)``, or the batches it gave before."""
+        key = (tuple(tasks), int(trials), tuple(float(w) for w in omegas), int(pack_below))
         if key in self._batches:
             self._batches.move_to_end(key)
             return self._batches[key]
-        batches = self._batches[key] = make_trials(tasks, trials, omegas)
+        batches = self._batches[key] = make_trials(tasks, trials, omegas, pack_below=pack_below)
         while len(self._batches) > self.max_trial_sets:
             _, old = self._batches.popitem(last=False)
             gone = {id(b) for b in old}
@@ -179,10 +179,12 @@ def plan(
     policy: str | None = None,
     prior: str | None = None,
     cache: ProgramCache | None = None,
+    pack_below: int = 0,
 ) -> list[Unit]:
     """Every unit of a sweep, in a fixed order (so chunk numbers are stable across resumes).
     With `cache`, batches a previous plan built for the same trials are reused (and with them,
-    in ``run``, their compiled programs)."""
+    in ``run``, their compiled programs). With `pack_below`, buckets of fewer trials than that
+    run packed into unions (``runner.pack_buckets``)."""
     tasks = [t for s in suites for t in get_suite(s)]
     units = []
     next_chunk = 0
@@ -193,7 +195,9 @@ def plan(
             om = (1.0,) if g in SINGLE_BRANCH_VARIANTS else tuple(omegas)
             if om not in batches:
                 batches[om] = (
-                    cache.trials(tasks, trials, om) if cache else make_trials(tasks, trials, om)
+                    cache.trials(tasks, trials, om, pack_below)
+                    if cache
+                    else make_trials(tasks, trials, om, pack_below=pack_below)
                 )
             for batch in batches[om]:
                 n = -(-len(batch.task_index) // chunk_size)

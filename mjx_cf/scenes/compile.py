@@ -43,6 +43,7 @@ SUBSTEPS = 10  # 20 Hz control
 # With this cap, per collision group only the nearest pairs (bounding spheres) are computed.
 MAX_GEOM_PAIRS = 24
 PARK_XY = (1.5, 1.5)  # absent objects rest here, far from everything
+FIXTURE_PARK_STEP = 1.0  # absent fixtures of a union: a row at y = -PARK_XY[1], 1 m apart
 
 _WORKSPACES = ("main_table", "floor", "kitchen_table", "living_room_table", "study_table", "table")
 OPS = ("none", "on", "in", "open", "close", "turnon", "turnoff")
@@ -138,11 +139,35 @@ def merge_keys(keys: Sequence[BucketKey]) -> list[BucketKey]:
     return [BucketKey(f, tuple(sorted(d.items()))) for f, d in by_fixtures.items()]
 
 
+def union_key(keys: Sequence[BucketKey]) -> BucketKey:
+    """One bucket that holds the tasks of every key: the fixtures of all (in order of first
+    appearance) and the max slot count per template. A task of one of `keys` runs in it with
+    the fixtures its layout lacks parked out of reach and hidden from the policy
+    (`task_params(..., own=key)`)."""
+    fixtures = tuple(dict.fromkeys(f for k in keys for f in k.fixtures))
+    slots: dict[str, int] = {}
+    for k in keys:
+        for t, n in k.slots:
+            slots[t] = max(slots.get(t, 0), n)
+    return BucketKey(fixtures, tuple(sorted(slots.items())))
+
+
+def num_tokens(key: BucketKey) -> int:
+    """Observation tokens a bucket's scene fills: its object slots and fixtures."""
+    return sum(n for _, n in key.slots) + len(key.fixtures)
+
+
 @struct.dataclass
 class TaskParams:
     """Everything that distinguishes one task of a bucket from another. All leaves are arrays."""
 
     present: jax.Array  # bool[S]
+    # the task's own bucket (the one its layout makes; = this bucket unless several are packed
+    # into one, `union_key`): which row of the placement draws each slot takes, and which
+    # token of [slots, fixtures, one zero token] fills each observation position, so a task
+    # starts and is observed as in its own bucket
+    slot_draw: jax.Array  # i32[S]
+    token_src: jax.Array  # i32[NUM_TOKENS]
     size: jax.Array  # f32[S, 3] full extents
     rgb: jax.Array  # f32[S, 3]
     shape: jax.Array  # f32[S, 4] shape-class one-hot
@@ -158,6 +183,7 @@ class TaskParams:
     region_xy_box: jax.Array  # f32[R, 4] placement box (xmin, ymin, xmax, ymax) in the body frame
     # fixtures
     fixture_pos: jax.Array  # f32[NF, 3]
+    fixture_present: jax.Array  # bool[NF] in the task's layout (else parked, not observed)
     art_init: jax.Array  # f32[NA] normalized initial articulation state
     # goals: [0] faithful, [1] biased
     pred_op: jax.Array  # i32[2, P]
@@ -256,14 +282,16 @@ def _object_body_xml(slot: int, template: str, size, rgb) -> str:
     )
 
 
+def _slot_templates(key: BucketKey) -> tuple[str, ...]:
+    return tuple(t for t, n in key.slots for _ in range(n))
+
+
 @functools.cache
 def build_scene(key: BucketKey) -> Scene:
     """Compiles a bucket: MJCF -> MjSpec -> MjModel -> mjx.Model, and resolves every id once."""
     cats = load_categories()
     nominal = _bucket_categories(key)
-    slot_templates: list[str] = []
-    for tpl, n in key.slots:
-        slot_templates += [tpl] * n
+    slot_templates = _slot_templates(key)
     bodies = []
     for i, tpl in enumerate(slot_templates):
         bodies.append(_object_body_xml(i, tpl, proxy_size(nominal[tpl]), cats[nominal[tpl]].rgb))
@@ -329,7 +357,7 @@ def build_scene(key: BucketKey) -> Scene:
         key=key,
         mj_model=mj_model,
         mjx_model=mx,
-        slot_templates=tuple(slot_templates),
+        slot_templates=slot_templates,
         slot_body=slot_body,
         slot_qpos=slot_qpos,
         slot_geoms=slot_geoms,
@@ -378,16 +406,18 @@ def _region_index(regions: list[templates.Region], name: str, where: str) -> int
 
 def slot_assignment(scene: Scene, task: TaskSpec, layout: Layout | None = None) -> dict[str, int]:
     """Instance name -> slot index: objects fill the slots of their template in order."""
-    free = {
-        t: [i for i, s in enumerate(scene.slot_templates) if s == t]
-        for t in set(scene.slot_templates)
-    }
+    return _assign_slots(scene.key, task, layout)
+
+
+def _assign_slots(key: BucketKey, task: TaskSpec, layout: Layout | None) -> dict[str, int]:
+    templates_ = _slot_templates(key)
+    free = {t: [i for i, s in enumerate(templates_) if s == t] for t in set(templates_)}
     slot_of: dict[str, int] = {}
     for name, cat in task_objects(task, layout):
         tpl = _template_of(cat)
         if not free.get(tpl):
             raise SceneError(
-                f"task {task.suite}/{task.name}: object {name!r} ({tpl}) does not fit bucket {scene.key.name}"
+                f"task {task.suite}/{task.name}: object {name!r} ({tpl}) does not fit bucket {key.name}"
             )
         slot_of[name] = free[tpl].pop(0)
     return slot_of
@@ -402,18 +432,40 @@ def target_names(scene: Scene, task: TaskSpec, layout: Layout | None = None) -> 
 
 
 def task_params(
-    scene: Scene, task: TaskSpec, task_id: int = 0, layout: Layout | None = None
+    scene: Scene,
+    task: TaskSpec,
+    task_id: int = 0,
+    layout: Layout | None = None,
+    own: BucketKey | None = None,
 ) -> TaskParams:
     """Encodes one task for a compiled bucket (host-side numpy; stack several for a suite).
 
+    `own`: the bucket the task would run in alone (default: this one). In a union of buckets
+    (`union_key`) the task's placement draws and observation tokens follow `own`'s slot and
+    token order, so its trials start from the same states and its policy sees the same
+    observations as in `own`; the union's fixtures that its layout lacks are parked out of
+    reach and left out of the observation.
+
     Raises:
-      SceneError: the task's objects do not fit the bucket, or a predicate names something unknown.
+      SceneError: the task's objects or fixtures do not fit the bucket, or a predicate names
+        something unknown.
     """
     cats = load_categories()
     layout = layout or get_layout(task.layout)
     objs = task_objects(task, layout)
     where = f"task {task.suite}/{task.name} (layout {task.layout})"
     slot_of = slot_assignment(scene, task, layout)
+    own = scene.key if own is None else own
+    layout_fixtures = {n for n, _ in task_fixtures(task, layout)}
+    for key, role in ((scene.key, "bucket"), (own, "own bucket")):
+        lacking = sorted(layout_fixtures - {n for n, _ in key.fixtures})
+        if lacking:
+            raise SceneError(
+                f"{where}: fixtures {lacking} are not in the {role} {key.name}; use "
+                "bucket_key(task), or a union_key of buckets that includes it"
+            )
+    fixture_present = np.array([n in layout_fixtures for n in scene.fixture_names], bool)
+    own_slot = _assign_slots(own, task, layout)
     cat_of = dict(objs)
     S = scene.num_slots
     present = np.zeros(S, bool)
@@ -503,6 +555,8 @@ def task_params(
             reg = next((r for r in layout.regions if r.name == target), None)
             if reg is not None and reg.yaw_rotation is not None:
                 place_yaw[s] = reg.yaw_rotation
+    for k in np.nonzero(~fixture_present)[0]:  # a union's fixtures this layout lacks
+        fixture_pos[k] = (PARK_XY[0] + FIXTURE_PARK_STEP * k, -PARK_XY[1], 0.0)
     depth = np.zeros(S, np.int32)
     for _ in range(3):
         for s in range(S):
@@ -579,6 +633,17 @@ def task_params(
     box = m.geom_type == mujoco.mjtGeom.mjGEOM_BOX
     geom_aabb[box, 3:] = geom_size[box]
 
+    slot_draw = np.arange(S, dtype=np.int32)
+    for name, s in slot_of.items():
+        slot_draw[s] = own_slot[name]
+    token_src = np.arange(NUM_TOKENS, dtype=np.int32)
+    if own != scene.key:  # own's positions; its empty slots and the padding read the zero token
+        token_src[:] = S + len(scene.fixture_names)
+        for name, s in slot_of.items():
+            token_src[own_slot[name]] = s
+        for k, (fname, _) in enumerate(own.fixtures):
+            token_src[num_tokens(own) - len(own.fixtures) + k] = S + fixture_index[fname]
+
     R = MAX_REGIONS
     region_body = np.zeros(R, np.int32)
     region_center = np.zeros((R, 3), np.float32)
@@ -591,6 +656,8 @@ def task_params(
         region_xy_box[i] = boxes[i]
     return TaskParams(
         present=present,
+        slot_draw=slot_draw,
+        token_src=token_src,
         size=size,
         rgb=rgb,
         shape=shape,
@@ -603,6 +670,7 @@ def task_params(
         region_half=region_half,
         region_xy_box=region_xy_box,
         fixture_pos=fixture_pos,
+        fixture_present=fixture_present,
         art_init=art_init,
         pred_op=np.stack([e[0] for e in enc]),
         pred_subj=np.stack([e[1] for e in enc]),
