@@ -1,10 +1,10 @@
 """Paired McNemar tests of the CAG-VA sweep against the no-guidance run (same suites, tasks and
-seeds), from the two runs' trials.csv.gz, with the sweep's own table code.
+seeds), from the two runs' trials.csv.xz, with the sweep's own table code.
 
     python docs/results/sweep_full_gpu_h200_2026-12-20/paired_vs_none.py > docs/results/sweep_full_gpu_h200_2026-12-20/paired_vs_none.md
 """
 
-import gzip
+import lzma
 import os
 import tempfile
 from pathlib import Path
@@ -16,12 +16,12 @@ HERE = Path(__file__).parent
 records = []
 for run in ("none", "va_omega_0.5-3.0"):
     with tempfile.NamedTemporaryFile("wb", suffix=".csv", delete=False) as f:
-        f.write(gzip.open(HERE / run / "trials.csv.gz").read())
+        f.write(lzma.open(HERE / run / "trials.csv.xz").read())
     records += mio.read_trials_csv(f.name)
     os.unlink(f.name)
 print("# Paired tests: CAG-VA at each omega vs no guidance, same (suite, task, seed)\n")
 print(
-    "From `none/trials.csv.gz` and `va_omega_0.5-3.0/trials.csv.gz` (both `python -m mjx_cf.sweep"
+    "From `none/trials.csv.xz` and `va_omega_0.5-3.0/trials.csv.xz` (both `python -m mjx_cf.sweep"
 )
 print(
     "--suite all ... --trials 50 --impl warp` on one H200, seed 7, bundled checkpoints), merged and"
