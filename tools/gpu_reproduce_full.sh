@@ -1,15 +1,20 @@
 #!/usr/bin/env bash
 # The full reproduce preset (issue 6: all suites, 50 trials per task, 9-point omega grid, both
 # heads, R1-R5) on one GPU with MuJoCo Warp, in commands under the device's 10-minute limit.
-# Stage Warp first (tools/gpu_warp_bench.sh: 4 carried calls of one part each, ~5 s apiece on a
-# warm machine, and a fifth with .warp/kcache.tar.xz if you have it), then:
-#   WAIT_S=540 bash tools/gpu_reproduce_full.sh OUT MINUTES      # and the same again, at once,
-# until it prints exit 0 or 3. Detached (WAIT_S set): the first call starts the run in its own
-# process session (the device keeps it running between calls until the machine goes back) with
-# `--max-minutes MINUTES` for the whole run (leave ~2 min of the session's device time for the
-# last call), then waits up to WAIT_S seconds; each later call waits again. One process compiles
-# each program once: nothing is lost to restarts. Without WAIT_S each call runs
-# `reproduce --resume --max-minutes MINUTES` (default 8.5) in the foreground.
+# Stage Warp first (tools/gpu_warp_bench.sh: one carried call per part, ~5 s apiece on a warm
+# machine, and one more with .warp/kcache.tar.xz if you have it), then:
+#   bash tools/gpu_reproduce_full.sh OUT MINUTES     # `reproduce --resume --max-minutes MINUTES`
+#                                                    # (default 8.5) in the foreground
+# A run longer than one call goes detached as a job of tools/gpu_queue.sh (one process across
+# calls, each program compiled once), e.g. the job line of tools/gpu_queue_s34.jobs that ran the
+# flow head's full preset in one 998-s job on an H100 (2026-12-23):
+#   NAME 1700 python -m mjx_cf.reproduce --preset full --impl warp --out $JOB/run --max-minutes $(( (${QDEADLINE:?} - $(date +%s)) / 60 ))
+# with QDEADLINE (a `date +%s` value) exported by the call that starts the queue; the queue
+# returns OUT/NAME.tgz (NAME/run inside). To continue a returned run in a later session, carry
+# the archive and, in the call that starts the queue, `tar -C /tmp/gpuq -xzf NAME.tgz && rm
+# /tmp/gpuq/NAME/rc`, with --resume on the job line. (This script's own detached mode, WAIT_S,
+# which sessions 31-32 used, gave way to the queue in session 34: the same start-and-wait logic
+# twice.)
 # The run lives in /tmp/repro_full while the machine stays warm. On a fresh machine it continues
 # from REPRO_FROM (default .repro/$PRESET.tar.gz, git-ignored: carry it, or commit a partial run
 # under docs/results/ for a later session, as session 31 did; it travels with the tree).
@@ -28,7 +33,7 @@
 # 18.6 min with Warp's kernel cache carried: the report is docs/results/reproduce_full_2026-12-23/.
 # Programs do not compile ahead beside a running chunk for Warp on a GPU
 # (`warp_backend.compiles_may_overlap_runs`: the first call of 2026-12-23 failed that way).
-# When the run has stopped (or with KCACHE=1) two caches come back for the next fresh machine,
+# At the end of each call (KCACHE=0 skips it) two caches come back for the next fresh machine,
 # each as NAME or NAME.part0, part1, ... of 15 MB (the device returns files of 16 MiB at most,
 # 8 files at most; a cache that does not fit is named and left): Warp's kernel cache (23.5 MB
 # xz on 2026-12-23): cat kcache.tar.xz.part* > .warp/kcache.tar.xz, and carry it alone in one
@@ -49,40 +54,20 @@ if [ ! -f "$RUN/run.json" ] && [ -f "$FROM" ]; then
 fi
 RESUME=(); [ -f "$RUN/run.json" ] && RESUME=(--resume)
 mkdir -p "$OUT"
-if [ -n "${WAIT_S:-}" ]; then
-  # detached (WAIT_S set; see above): start the run unless it runs already or has finished,
-  # wait for it up to WAIT_S seconds, return what it has so far
-  PIDF=/tmp/repro_$PRESET.pid
-  if [ -f "$PIDF" ] && kill -0 "$(cat "$PIDF")" 2>/dev/null; then
-    echo "the run is going on (pid $(cat "$PIDF"))"
-  elif [ "$(cat /tmp/repro_$PRESET.rc 2>/dev/null)" = 0 ]; then
-    echo "the detached run has finished (exit 0)"
-  else
-    [ -f "$PIDF" ] && { echo "the previous detached run ended (exit $(cat /tmp/repro_$PRESET.rc 2>/dev/null || echo '?')); continuing it"; RESUME=(--resume); }
-    setsid bash -c 'python3 -m mjx_cf.reproduce "$@" > /tmp/repro_'"$PRESET"'.log 2>&1; echo $? > /tmp/repro_'"$PRESET"'.rc' _ \
-      --preset "$PRESET" --impl "$IMPL" --out "$RUN" "${RESUME[@]}" --max-minutes "$MIN" < /dev/null > /dev/null 2>&1 &
-    echo $! > "$PIDF"; rm -f /tmp/repro_$PRESET.rc; echo "started the run (pid $(cat "$PIDF"), --max-minutes $MIN)"
-  fi
-  T0=$(date +%s)
-  while kill -0 "$(cat "$PIDF")" 2>/dev/null && (( $(date +%s) - T0 < WAIT_S )); do sleep 5; done
-  if [ -f /tmp/repro_$PRESET.rc ]; then rc=$(cat /tmp/repro_$PRESET.rc); else rc=4; fi
-  echo "reproduce: $( [ "$rc" = 4 ] && echo 'still running' || echo "exit $rc") after this call's $(( $(date +%s) - T0 )) s; chunks written: $(find "$RUN" -name 'chunk_*.json' 2>/dev/null | wc -l)"
-else
-  python3 -m mjx_cf.reproduce --preset "$PRESET" --impl "$IMPL" --out "$RUN" "${RESUME[@]}" --max-minutes "$MIN" \
-    > /tmp/repro_$PRESET.log 2>&1
-  rc=$?
-fi
-echo "reproduce exit $rc (0 done, 3 stopped at the time budget: call again; 4 still running, detached)"
+python3 -m mjx_cf.reproduce --preset "$PRESET" --impl "$IMPL" --out "$RUN" "${RESUME[@]}" --max-minutes "$MIN" \
+  > /tmp/repro_$PRESET.log 2>&1
+rc=$?
+echo "reproduce exit $rc (0 done, 3 stopped at the time budget: call again)"
 grep -v -i "overflow\|To disable\|^Module\|iterations limit\|^Warp 1\|CUDA Toolkit\|Devices:\|\"cpu\"\|\"cuda\|Kernel cache\|/root/.cache" \
   /tmp/repro_$PRESET.log | tr '\r' '\n' | grep -v "^trials:" | tail -n 40
 grep -v -i "overflow\|iterations limit\|^Module" /tmp/repro_$PRESET.log | tr '\r' '\n' | grep -v "^trials:" > "$RUN/console_$(date +%H%M%S).log"
 . "$(dirname "$0")/device_send.sh"  # send FILE NAME: into OUT, in 15-MB parts if larger
 tar -C "$RUN" --exclude=./.jax_cache -czf /tmp/run_$PRESET.tar.gz . && send /tmp/run_$PRESET.tar.gz $PRESET.tar.gz
 [ -f "$RUN/REPRODUCTION.md" ] && cp "$RUN/REPRODUCTION.md" "$OUT/"
-# once the run has stopped (or with KCACHE=1: xz takes a while), for the next fresh machine:
+# at the end of each call (KCACHE=0 skips it: xz takes a while), for the next fresh machine:
 # Warp's kernel cache (each bucket's specialised kernels) and the run's JAX compile cache (the
 # compiled programs; used only by the same GPU model and versions), when they fit
-if [ "$rc" != 4 ] || [ "${KCACHE:-0}" = 1 ]; then
+if [ "${KCACHE:-1}" = 1 ]; then
   [ -d "$HOME/.cache/warp" ] && tar -C "$HOME/.cache/warp" -cf - . | xz -T0 > /tmp/kcache.tar.xz && send /tmp/kcache.tar.xz kcache.tar.xz
   if [ -d "$RUN/.jax_cache" ]; then
     echo "JAX compile cache: $(du -sh "$RUN/.jax_cache" | cut -f1), $(ls "$RUN/.jax_cache" | wc -l) entries"

@@ -7,7 +7,7 @@
 # tests, examples and the CPU-only warp-clang.so: 79 MB, in parts of PART_MB, default 20: q0 .. q3),
 # over consecutive calls while the machine is warm; `--stage` unpacks mujoco into /tmp/site and
 # copies each carried part to /tmp (each call's carry plus the tracked tree must stay under
-# 64 MiB = 67.1 MB: the tree was 41.8 MB on 2026-12-23, session 33, so mj and q0 now travel in
+# 64 MiB = 67.1 MB: the tree was 43.4 MB on 2026-12-23, session 34, so mj and q0 now travel in
 # two calls, and the 23.6 MB kernel cache fits beside a tree of up to 43.5 MB only; a
 # staging call costs ~5 s of device time on a warm machine, so more, smaller parts cost little):
 #   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 q2 q3 SHA256
