@@ -8,14 +8,19 @@
 # over consecutive calls while the machine is warm; `--stage` unpacks mujoco into /tmp/site and
 # copies each carried part to /tmp (each call's carry plus the tracked tree must stay under
 # 64 MiB = 67.1 MB: the tree was 43.4 MB on 2026-12-23, session 34, so mj and q0 now travel in
-# two calls, and the 23.6 MB kernel cache fits beside a tree of up to 43.5 MB only; a
+# two calls, and the 23.6-MB kernel cache travels in two parts (below); a
 # staging call costs ~5 s of device time on a warm machine, so more, smaller parts cost little):
 #   bash tools/gpu_warp_bench.sh --pack            # here: -> .warp/mj.tar.xz q0 q1 q2 q3 SHA256
 #   call 1, carry [.warp/mj.tar.xz] (with .warp/q0 while the tree is under ~40 MB):  bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && ...any GPU work...
 #   call 1b, carry [.warp/q0]:  bash tools/gpu_warp_bench.sh --stage
 #   calls 2, 3, carry [.warp/q1], then [.warp/q2]:  bash tools/gpu_warp_bench.sh --stage && ...any GPU work...
 #   call 4, carry [.warp/q3, .warp/SHA256]:  bash tools/gpu_warp_bench.sh --stage
-#   (the kernel cache, 23.5 MB on 2026-12-23, in a call of its own: carry [.warp/kcache.tar.xz])
+#   (the kernel cache, 23.6 MB on 2026-12-23, no longer fits one call beside the 43.4-MB tree:
+#   the device counts more than the files' bytes; split it once here,
+#     split -b 12000000 -d -a 1 .warp/kcache.tar.xz .warp/kc     # -> .warp/kc0, .warp/kc1
+#   and carry .warp/kc0 with call 1 ([.warp/mj.tar.xz, .warp/kc0]) and .warp/kc1 with the last
+#   call, whose --unpack reassembles it into ~/.cache/warp; a whole .warp/kcache.tar.xz that a
+#   call carries is unpacked by --stage, as before)
 #   the last:
 #     bash tools/gpu_warp_bench.sh --stage && export PYTHONPATH=/tmp/site:$PWD && [GRAPH_MODES="none warp_staged_ex"] [SUITE_TRIALS=50] bash tools/gpu_warp_bench.sh OUT 590 [BATCHES] [STEPS]
 #   or, for other Warp work in the last call (or later calls on the same warm machine):
@@ -42,12 +47,16 @@ if [ "${1:-}" = "--pack" ]; then
 fi
 if [ "${1:-}" = "--stage" ]; then
   if [ -f .warp/mj.tar.xz ]; then mkdir -p /tmp/site && untar .warp/mj.tar.xz /tmp/site || exit 1; fi
-  for p in .warp/q*; do [ -f "$p" ] && cp "$p" /tmp/w_"$(basename "$p")"; done
+  for p in .warp/q* .warp/kc[0-9]; do [ -f "$p" ] && cp "$p" /tmp/w_"$(basename "$p")"; done
   [ -f .warp/SHA256 ] && cp .warp/SHA256 /tmp/w_SHA256
   if [ -f .warp/kcache.tar.xz ]; then mkdir -p "$HOME/.cache/warp" && untar .warp/kcache.tar.xz "$HOME/.cache/warp"; fi
   ls -l /tmp/w_* 2>/dev/null; exit 0
 fi
-unpack() {  # the parts -> /tmp/warpsite (after --stage of every part's call)
+unpack() {  # the parts -> /tmp/warpsite (after --stage of every part's call); kernel-cache parts -> ~/.cache/warp
+  if [ -f /tmp/w_kc0 ]; then
+    mkdir -p "$HOME/.cache/warp" && cat /tmp/w_kc[0-9] | xz -d | tar -xf - -C "$HOME/.cache/warp" \
+      || { echo "kernel cache parts: $(ls /tmp/w_kc* | tr '\n' ' ') do not reassemble (a part missing?)"; return 2; }
+  fi
   [ -f /tmp/w_q0 ] || { echo "missing part q0: stage .warp/q0 (call 1) first"; return 2; }
   cat /tmp/w_q[0-9] > /tmp/w.tar.xz
   [ "$(sha256sum /tmp/w.tar.xz | cut -d' ' -f1)" = "$(cat /tmp/w_SHA256)" ] || { echo "reassembled warp tarball: checksum differs (a part missing? staged: $(ls /tmp/w_q* | tr '\n' ' '))"; return 2; }
