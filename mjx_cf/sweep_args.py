@@ -53,6 +53,14 @@ CHUNK_DIR = "chunks"
 IMPLS = ("jax", "warp")
 # run-config keys added after runs were made: a stored run without one ran with this value
 CONFIG_DEFAULTS = {"impl": "jax", "flow_mode": "final", "pack_buckets": False}
+
+
+def with_defaults(stored: Mapping[str, Any], config: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored run config with the CONFIG_DEFAULTS of the keys `config` has and it lacks (the
+    sweep and the reproduction share the defaults, not every key)."""
+    return {**{k: v for k, v in CONFIG_DEFAULTS.items() if k in config}, **stored}
+
+
 # trials per result chunk when --chunk-size is not given: each chunk is one call of a unit's
 # program; on a GPU a chunk of 512 is latency-bound (CF-Spatial, 6 omegas, 50 trials/task on
 # an H200 on Warp, 2026-12-20: 35.5k simulated control steps/s in chunks of 512; the whole
@@ -465,7 +473,7 @@ def check_out_dir(out: Path, config: Mapping[str, Any], resume: bool, overwrite:
             )
         return "fresh"
     try:
-        stored = {**CONFIG_DEFAULTS, **read_json(run_file)["config"]}
+        stored = with_defaults(read_json(run_file)["config"], config)
     except (OSError, ValueError, KeyError, TypeError) as e:
         if overwrite:
             return "overwrite"

@@ -26,7 +26,7 @@ from mjx_cf.evaluate.rollout import RolloutConfig
 from mjx_cf.metrics.io import describe_device
 from mjx_cf.reproduce.experiments import PlannedSpec, split_of
 from mjx_cf.reproduce.presets import Preset
-from mjx_cf.sweep_args import CONFIG_DEFAULTS, ChunkStore, config_diff
+from mjx_cf.sweep_args import ChunkStore, config_diff, with_defaults
 
 SWEEP_DIR = "sweeps"
 
@@ -64,7 +64,7 @@ def open_stores(out: Path, planned: Sequence[PlannedSpec], run_config: dict) -> 
         stored = store.read_run()
         if stored is not None:
             old = dict(stored["config"])  # a sweep made before a key existed ran with its default
-            old["run"] = {**CONFIG_DEFAULTS, **old.get("run", {})}
+            old["run"] = with_defaults(old.get("run", {}), config["run"])
             diff = config_diff(old, config)
             if diff:
                 raise ReproduceError(
