@@ -30,6 +30,7 @@ from mjx_cf.scenes.compile import (
     SUBSTEPS,
     Scene,
     TaskParams,
+    num_tokens,
     task_model,
 )
 
@@ -355,7 +356,7 @@ class Env:
 
 
 def num_tokens_used(scene: Scene) -> int:
-    return scene.num_slots + len(scene.fixture_names)
+    return num_tokens(scene.key)
 
 
 __all__ = ["Env", "State", "Metrics", "ActionError", "num_tokens_used", "np"]

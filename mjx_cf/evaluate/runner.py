@@ -352,11 +352,14 @@ def records(batch: TrialBatch, sel: np.ndarray, metrics, extra: dict) -> list[di
     """Compact per-trial records (DESIGN.md's trial record) of one chunk."""
     names = _target_names(batch)
     # a union's touch targets by their index in the task's own bucket, as if it ran there
-    own_names = [
-        sc_compile.target_names(sc_compile.build_scene(own), t)
-        for t, own in zip(batch.tasks, batch.own_keys or [None] * len(batch.tasks), strict=True)
-        if own is not None
-    ]
+    own_names = (
+        [
+            sc_compile.target_names(sc_compile.build_scene(own), t)
+            for t, own in zip(batch.tasks, batch.own_keys, strict=True)
+        ]
+        if batch.own_keys
+        else []
+    )
     out = []
     for j, i in enumerate(sel):
         ti = int(batch.task_index[i])

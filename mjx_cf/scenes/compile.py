@@ -131,12 +131,10 @@ def bucket_key(task: TaskSpec, layout: Layout | None = None) -> BucketKey:
 
 def merge_keys(keys: Sequence[BucketKey]) -> list[BucketKey]:
     """Groups keys with the same fixtures into one bucket with the max slot count per template."""
-    by_fixtures: dict[tuple, dict[str, int]] = {}
+    by_fixtures: dict[tuple, list[BucketKey]] = {}
     for k in keys:
-        d = by_fixtures.setdefault(k.fixtures, {})
-        for t, n in k.slots:
-            d[t] = max(d.get(t, 0), n)
-    return [BucketKey(f, tuple(sorted(d.items()))) for f, d in by_fixtures.items()]
+        by_fixtures.setdefault(k.fixtures, []).append(k)
+    return [union_key(group) for group in by_fixtures.values()]
 
 
 def union_key(keys: Sequence[BucketKey]) -> BucketKey:
