@@ -197,7 +197,7 @@ def test_a_union_steps_a_task_as_its_own_bucket_does():
     own_sc, (_, q_o, _) = _rollout(OWN, None, steps)
     un_sc, (_, q_u, _) = _rollout(UNION, OWN, steps)
     a, b = _slot_qpos(own_sc, q_o), _slot_qpos(un_sc, q_u)
-    for n in a:  # measured 2e-6 after 30 steps on this CPU
+    for n in a:  # measured 2.6e-5 m after 30 steps on this CPU (tools/union_parity_probe.py)
         np.testing.assert_allclose(a[n], b[n], atol=1e-4, err_msg=n)
     ga, gb = np.asarray(q_o)[:, own_sc.gripper_qpos], np.asarray(q_u)[:, un_sc.gripper_qpos]
     np.testing.assert_allclose(ga, gb, atol=1e-4)
